@@ -1,0 +1,667 @@
+"""ADR: Adversarial Density Weighted Regression as a Stable-Baselines3 algorithm.
+
+Read top to bottom: the constructor resolves the data (D^ = ``dataset``, D* = the top ``n_demos`` episodes of
+``demonstrations``, D = D^ u D*); :meth:`ADR.pretrain_density` trains the two density estimators (phase 1);
+:meth:`ADR.compute_density_weights` evaluates ``W = log P^(a|s) - log P*(a|s)`` once for all of D (phase 2);
+:meth:`ADR.learn` runs density-weighted regression, one callback step per policy update (phase 3).
+Models are saved without pickle (see :mod:`sb3_adr.serialization`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from minari import MinariDataset
+from stable_baselines3.common import utils
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_adr import serialization
+from sb3_adr.data import (
+    DEFAULT_DATASETS,
+    TransitionSet,
+    check_action_space,
+    check_same_spaces,
+    dataset_name,
+    flat_observation_space,
+    flatten_batch,
+    load_transitions,
+    observation_statistics,
+    recover_env,
+    resolve_dataset,
+)
+from sb3_adr.density import (
+    VAE,
+    adversarial_density_term,
+    chunked_log_density,
+    make_density_estimator,
+)
+from sb3_adr.envs import make_env
+from sb3_adr.objectives import (
+    LOSSES,
+    check_objective,
+    max_expert_density_loss,
+    needs_density,
+    sample_coefficients,
+)
+from sb3_adr.policies import ADRPolicy
+
+SelfADR = TypeVar("SelfADR", bound="ADR")
+
+
+class _UpdateProgressBar(ProgressBarCallback):
+    """SB3's progress bar, advanced by one per policy update (ADR has no env steps)."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(1)
+        return True
+
+
+def _check_positive(name: str, value: Any, integer: bool = True) -> None:
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
+        what = "a positive integer" if integer else "a positive number"
+        raise ValueError(f"`{name}` must be {what}, got {value!r}.")
+
+
+class ADR(BaseAlgorithm):
+    """Adversarial Density Weighted Regression (Zhang et al.): offline imitation from a few demonstrations
+    plus a dataset of unknown quality. No rewards are used for training.
+
+    :param policy: the policy model (``"MlpPolicy"`` or :class:`~sb3_adr.policies.ADRPolicy`)
+    :param env: a Gymnasium env, an env id, or ``None`` (recovered from the dataset's metadata). It gives the
+        spaces and is what callbacks evaluate on; ``learn`` never steps it. Dict observations are flattened
+        (``gymnasium.wrappers.FlattenObservation``).
+    :param dataset: D^, the data of unknown quality: a Minari id or a ``MinariDataset``. ``None`` with a known
+        env id uses :data:`sb3_adr.data.DEFAULT_DATASETS`.
+    :param demonstrations: the expert data, a Minari id or a ``MinariDataset``; D* is its top ``n_demos``
+        episodes by return
+    :param n_demos: number of demonstration episodes (paper: 5 for Gym-MuJoCo, 1 for Adroit / Kitchen)
+    :param learning_rate: policy learning rate (1e-4), a float or a schedule
+    :param batch_size: policy batch size (64)
+    :param objective: ``"upper_bound"`` (Eq. 11, the paper's choice), ``"weighted"`` (Eq. 9),
+        ``"density_ratio"`` (sign-consistent: weights ``exp(-tau W)`` normalised to mean 1), ``"unweighted"``
+        (BC on D, the "without DWR" ablation) or ``"max_expert_density"`` (the "max ADE" ablation)
+    :param density_estimator: ``"vqvae"`` (the paper's practical choice) or ``"vae"``
+    :param density_steps: gradient steps of each estimator (1e5)
+    :param density_learning_rate: estimators' Adam learning rate (1e-3)
+    :param density_batch_size: estimators' batch size (64)
+    :param density_kwargs: extra estimator arguments (``hidden_dim``, ``latent_dim``, ``beta``,
+        ``codebook_size``, ``straight_through``)
+    :param ade_weight: lambda, the weight of the ADE term in the expert estimator's loss (1.0; 0 = "without ADE")
+    :param n_importance_samples: L, importance samples of the log-density (1)
+    :param normalize_observations: normalise observations with D's statistics (kept inside the saved policy)
+    :param density_from: path of estimators saved by :meth:`save_density`, reused instead of pretraining
+    :param weight_temperature: tau of ``"density_ratio"``
+    :param max_weight: cap of ``"density_ratio"``'s weights before normalisation
+    :param policy_data: ``"all"`` (D = D^ u D*, the paper) or ``"demonstrations"`` (D* only: BC on D*)
+    :param density_log_interval: estimator steps between log lines during pretraining
+    :param download: download dataset ids that are not local with Minari's mechanism
+    :param policy_kwargs: extra policy arguments (``net_arch``, ``activation_fn``)
+    :param tensorboard_log: TensorBoard log directory
+    :param verbose: 0 silent, 1 info
+    :param seed: random seed
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build networks and load data at construction (``False`` is used by ``load``)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": ADRPolicy}
+    policy: ADRPolicy
+    expert_density: VAE
+    suboptimal_density: VAE
+
+    def __init__(
+        self,
+        policy: str | type[ADRPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        dataset: MinariDataset | str | None = None,
+        demonstrations: MinariDataset | str | None = None,
+        n_demos: int = 5,
+        learning_rate: float | Schedule = 1e-4,
+        batch_size: int = 64,
+        objective: str = "upper_bound",
+        density_estimator: str = "vqvae",
+        density_steps: int = 100_000,
+        density_learning_rate: float = 1e-3,
+        density_batch_size: int = 64,
+        density_kwargs: dict[str, Any] | None = None,
+        ade_weight: float = 1.0,
+        n_importance_samples: int = 1,
+        normalize_observations: bool = True,
+        density_from: str | Path | None = None,
+        weight_temperature: float = 1.0,
+        max_weight: float = 100.0,
+        policy_data: str = "all",
+        density_log_interval: int = 1000,
+        download: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        check_objective(objective)
+        make_density_estimator  # noqa: B018 (validated below, by name)
+        if density_estimator not in ("vae", "vqvae"):
+            raise ValueError(f"Unknown density_estimator={density_estimator!r}: choose 'vqvae' or 'vae'.")
+        if policy_data not in ("all", "demonstrations"):
+            raise ValueError(f"Unknown policy_data={policy_data!r}: choose 'all' (D^ u D*) or 'demonstrations'.")
+        for name, value in [
+            ("batch_size", batch_size),
+            ("density_steps", density_steps),
+            ("density_batch_size", density_batch_size),
+            ("n_importance_samples", n_importance_samples),
+            ("n_demos", n_demos),
+            ("density_log_interval", density_log_interval),
+        ]:
+            _check_positive(name, value)
+        _check_positive("density_learning_rate", density_learning_rate, integer=False)
+        _check_positive("weight_temperature", weight_temperature, integer=False)
+        _check_positive("max_weight", max_weight, integer=False)
+        if not callable(learning_rate):
+            _check_positive("learning_rate", learning_rate, integer=False)
+        if not (isinstance(ade_weight, (int, float)) and ade_weight >= 0):
+            raise ValueError(f"`ade_weight` must be a number >= 0, got {ade_weight!r}.")
+
+        self.dataset = dataset
+        self.demonstrations = demonstrations
+        self.n_demos = n_demos
+        self.batch_size = batch_size
+        self.objective = objective
+        self.density_estimator = density_estimator
+        self.density_steps = density_steps
+        self.density_learning_rate = density_learning_rate
+        self.density_batch_size = density_batch_size
+        self.density_kwargs = dict(density_kwargs or {})
+        self.ade_weight = float(ade_weight)
+        self.n_importance_samples = n_importance_samples
+        self.normalize_observations = normalize_observations
+        self.density_from = None if density_from is None else str(density_from)
+        self.weight_temperature = float(weight_temperature)
+        self.max_weight = float(max_weight)
+        self.policy_data = policy_data
+        self.density_log_interval = density_log_interval
+        self.download = download
+        self.density_trained = False
+        self.density_weights: th.Tensor | None = None
+        self._data: dict[str, TransitionSet] | None = None
+
+        if isinstance(env, str):
+            env = make_env(env)
+        if _init_setup_model:
+            env = self._resolve_data(env)
+        if env is not None:
+            env = self._flatten_env(env)
+
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            supported_action_spaces=(spaces.Box,),
+        )
+        if env is None and self._data is not None:
+            self.observation_space = flat_observation_space(self.dataset_observation_space)
+            self.action_space = self._dataset_action_space
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ data
+    def _resolve_data(self, env: gym.Env | VecEnv | None) -> gym.Env | VecEnv | None:
+        """Resolve ``dataset`` and ``demonstrations``, check their spaces, read D^ and D* (fail fast)."""
+        if self.dataset is None and self.demonstrations is None:
+            env_id = _env_id(env)
+            if env_id not in DEFAULT_DATASETS:
+                raise ValueError(
+                    "ADR needs `dataset` (data of unknown quality) and `demonstrations` (expert data), as Minari ids "
+                    f"or MinariDatasets. Defaults exist only for {sorted(DEFAULT_DATASETS)}; env is {env_id!r}."
+                )
+            self.dataset, self.demonstrations = DEFAULT_DATASETS[env_id]
+        if self.dataset is None or self.demonstrations is None:
+            missing = "dataset" if self.dataset is None else "demonstrations"
+            raise ValueError(
+                f"`{missing}` is missing: ADR needs both `dataset` and `demonstrations`. To take the demonstrations "
+                "from the same dataset (as the paper does for Adroit and Kitchen), pass it twice with n_demos=1."
+            )
+        dataset = resolve_dataset(self.dataset, "dataset", self.download)
+        demonstrations = resolve_dataset(self.demonstrations, "demonstrations", self.download)
+        check_same_spaces(
+            dataset.observation_space,
+            dataset.action_space,
+            demonstrations,
+            "demonstrations",
+            f"`dataset` ({dataset_name(dataset)})",
+        )
+        if env is None:
+            env = recover_env(dataset)
+        env_obs_space, env_act_space = env.observation_space, env.action_space
+        check_action_space(env_act_space, "the env")
+        check_same_spaces(env_obs_space, env_act_space, dataset, "dataset", "the env")
+        self.dataset_observation_space = dataset.observation_space
+        self._dataset_action_space = dataset.action_space
+        suboptimal = load_transitions(dataset, "dataset")
+        expert = load_transitions(demonstrations, "demonstrations", top_k=self.n_demos)
+        self._data = {"suboptimal": suboptimal, "expert": expert}
+        self.dataset, self.demonstrations = dataset_name(dataset), dataset_name(demonstrations)
+        return env
+
+    def _flatten_env(self, env: gym.Env | VecEnv) -> gym.Env | VecEnv:
+        """Keep the env's own observation space for ``predict``; give SB3 a flat-Box view of the env."""
+        check_action_space(env.action_space, "the env")
+        if not hasattr(self, "dataset_observation_space"):
+            self.dataset_observation_space = env.observation_space
+        if isinstance(env.observation_space, spaces.Box):
+            return env
+        if isinstance(env, VecEnv):
+            raise ValueError(
+                f"The VecEnv has a {type(env.observation_space).__name__} observation space: wrap each env with "
+                "gymnasium.wrappers.FlattenObservation before vectorising it, or pass a plain gymnasium.Env."
+            )
+        return gym.wrappers.FlattenObservation(env)
+
+    def _training_tensors(self) -> None:
+        """Put D = D^ u D* on the device as contiguous tensors: D^ rows first, then D* rows."""
+        if self._data is None:
+            self._resolve_data(self.env)
+            assert self._data is not None
+        suboptimal, expert = self._data["suboptimal"], self._data["expert"]
+        all_data = TransitionSet.concatenate([suboptimal, expert], name="D")
+        self._n_suboptimal, self._n_expert = len(suboptimal), len(expert)
+        self._observations = th.as_tensor(all_data.observations, device=self.device)
+        self._actions = th.as_tensor(all_data.actions, device=self.device)
+
+    def _has_tensors(self) -> bool:
+        return hasattr(self, "_observations")
+
+    # ----------------------------------------------------------------- model
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        policy_kwargs = dict(self.policy_kwargs)
+        policy_kwargs.setdefault("normalize_observations", self.normalize_observations)
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        obs_dim = int(np.prod(self.observation_space.shape))
+        act_dim = int(np.prod(self.action_space.shape))
+        self.expert_density = self._new_estimator(obs_dim, act_dim)
+        self.suboptimal_density = self._new_estimator(obs_dim, act_dim)
+        if self._data is not None:
+            observations = np.concatenate([self._data["suboptimal"].observations, self._data["expert"].observations])
+            mean, std = observation_statistics(observations)
+            for module in (self.policy, self.expert_density, self.suboptimal_density):
+                module.set_observation_statistics(mean, std)
+        if self.density_from is not None and not self.density_trained:
+            self.load_density(self.density_from)
+
+    def _new_estimator(self, obs_dim: int, act_dim: int) -> VAE:
+        estimator = make_density_estimator(
+            self.density_estimator,
+            obs_dim,
+            act_dim,
+            self.action_space.low,
+            self.action_space.high,
+            **self.density_kwargs,
+        )
+        return estimator.to(self.device)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_data", "density_weights", "expert_density", "suboptimal_density"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer", "expert_density", "suboptimal_density"], []
+
+    # --------------------------------------------------------------- phase 1
+    def pretrain_density(self) -> None:
+        """Phase 1: train both estimators, ``density_steps`` each, side by side; then freeze them.
+
+        Per step, as the public code: the expert estimator takes one ELBO step on a D* batch and then one step
+        on ``ade_weight`` x the ADE term (a D* and a D^ batch); the sub-optimal estimator one ELBO step on a D^
+        batch (lambda = 0, which the paper says suffices).
+        """
+        if not self._has_tensors():
+            self._training_tensors()
+        if not hasattr(self, "_logger"):
+            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, "ADR_density", True)
+        expert_optimizer = th.optim.Adam(self.expert_density.parameters(), lr=self.density_learning_rate)
+        suboptimal_optimizer = th.optim.Adam(self.suboptimal_density.parameters(), lr=self.density_learning_rate)
+        self.expert_density.train()
+        self.suboptimal_density.train()
+        sums = th.zeros(3, device=self.device)
+        start = time.time()
+        for step in range(1, self.density_steps + 1):
+            expert_obs, expert_act = self._sample("expert", self.density_batch_size)
+            sub_obs, sub_act = self._sample("suboptimal", self.density_batch_size)
+            expert_elbo = self._optimizer_step(expert_optimizer, self.expert_density.elbo_loss(expert_obs, expert_act))
+            ade = th.zeros((), device=self.device)
+            if self.ade_weight > 0:
+                expert_obs, expert_act = self._sample("expert", self.density_batch_size)
+                ade = adversarial_density_term(
+                    self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples
+                )
+                self._optimizer_step(expert_optimizer, self.ade_weight * ade)
+            sub_elbo = self._optimizer_step(suboptimal_optimizer, self.suboptimal_density.elbo_loss(sub_obs, sub_act))
+            sums += th.stack([expert_elbo, ade.detach(), sub_elbo])
+            if step % self.density_log_interval == 0 or step == self.density_steps:
+                n = (step - 1) % self.density_log_interval + 1
+                means = (sums / n).tolist()
+                sums.zero_()
+                self._check_finite(means, "density pretraining", step, "lower density_learning_rate")
+                self.logger.record("density/expert_elbo_loss", means[0])
+                self.logger.record("density/expert_ade_term", means[1])
+                self.logger.record("density/suboptimal_elbo_loss", means[2])
+                self.logger.record("density/steps", step)
+                self.logger.record("density/steps_per_s", step / max(time.time() - start, 1e-9))
+                self.logger.dump(step=step)
+        self.expert_density.eval()
+        self.suboptimal_density.eval()
+        self.density_trained = True
+        self.density_weights = None
+
+    @staticmethod
+    def _optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> th.Tensor:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return loss.detach()
+
+    def _sample(self, part: str, batch_size: int) -> tuple[th.Tensor, th.Tensor]:
+        """A uniform batch of D^ (``"suboptimal"``), D* (``"expert"``) or D (``"all"``)."""
+        if part == "suboptimal":
+            low, high = 0, self._n_suboptimal
+        elif part == "expert":
+            low, high = self._n_suboptimal, self._n_suboptimal + self._n_expert
+        else:
+            low, high = 0, self._n_suboptimal + self._n_expert
+        index = th.randint(low, high, (batch_size,), device=self.device)
+        return self._observations[index], self._actions[index]
+
+    @staticmethod
+    def _check_finite(values: list[float], phase: str, step: int, hint: str) -> None:
+        if not np.all(np.isfinite(values)):
+            raise FloatingPointError(
+                f"Non-finite loss in {phase} at step {step} ({values}). Likely causes: a learning rate too high "
+                f"for this data, or extreme values in the data. Try: {hint}."
+            )
+
+    # --------------------------------------------------------------- phase 2
+    def compute_density_weights(self) -> th.Tensor:
+        """Phase 2: ``W = log P^(a|s) - log P*(a|s)`` for every sample of D (D^ rows, then D* rows).
+
+        Computed once (the estimators are frozen), in chunks, without gradients. Also logged: the mean weight,
+        the share of negative weights, and both means on D^ and D*.
+        """
+        if not self.density_trained:
+            raise RuntimeError("The density estimators are not trained: call pretrain_density() first.")
+        if not self._has_tensors():
+            self._training_tensors()
+        weights = self.density_weight(self._observations, self._actions)
+        if not th.isfinite(weights).all():
+            bad = int((~th.isfinite(weights)).sum())
+            raise FloatingPointError(
+                f"{bad} non-finite density weight(s) in phase 2 (weight computation). Likely cause: diverged "
+                "estimators; retrain with a lower density_learning_rate or check the data for extreme values."
+            )
+        self.density_weights = weights
+        return weights
+
+    def density_weight(self, observations: th.Tensor | np.ndarray, actions: th.Tensor | np.ndarray) -> th.Tensor:
+        """``W(s, a) = log P^(a|s) - log P*(a|s)`` for flat observations and actions (importance-sampled)."""
+        obs = th.as_tensor(observations, dtype=th.float32, device=self.device)
+        act = th.as_tensor(actions, dtype=th.float32, device=self.device)
+        log_suboptimal = chunked_log_density(self.suboptimal_density, obs, act, self.n_importance_samples)
+        log_expert = chunked_log_density(self.expert_density, obs, act, self.n_importance_samples)
+        return log_suboptimal - log_expert
+
+    def _log_weight_statistics(self, weights: th.Tensor) -> None:
+        n_sub = self._n_suboptimal
+        self.logger.record("density/weight_mean", weights.mean().item())
+        self.logger.record("density/negative_weight_fraction", (weights < 0).float().mean().item())
+        self.logger.record("density/weight_mean_on_dataset", weights[:n_sub].mean().item())
+        self.logger.record("density/weight_mean_on_demonstrations", weights[n_sub:].mean().item())
+
+    # --------------------------------------------------------------- phase 3
+    def learn(
+        self: SelfADR,
+        total_timesteps: int = 500_000,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "ADR",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfADR:
+        """Phase 3: ``total_timesteps`` policy updates of density-weighted regression.
+
+        Pretrains the estimators and computes the weights first if needed. ``num_timesteps`` counts policy
+        updates; callbacks get one ``on_step()`` per update (training stops when one returns ``False``).
+
+        :param total_timesteps: number of policy gradient updates
+        :param callback: callback(s) called after every update
+        :param log_interval: updates between log lines
+        :param tb_log_name: TensorBoard run name
+        :param reset_num_timesteps: restart the update counter
+        :param progress_bar: show a progress bar over updates
+        """
+        _check_positive("total_timesteps", total_timesteps)
+        _check_positive("log_interval", log_interval)
+        self.start_time = time.time_ns()
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        if not self._has_tensors():
+            self._training_tensors()
+        if needs_density(self.objective) and not self.density_trained:
+            self.pretrain_density()
+        coefficients, weights = self._policy_phase_inputs()
+        callback = self._init_callback(callback, progress_bar)
+        callback.on_training_start(locals(), globals())
+        try:
+            self._policy_updates(total_timesteps, callback, log_interval, coefficients, weights)
+        finally:
+            callback.on_training_end()
+        return self
+
+    def _policy_phase_inputs(self) -> tuple[th.Tensor, th.Tensor | None]:
+        """Per-sample loss coefficients for all of D, and W (``None`` when the objective has none)."""
+        n_all = self._n_suboptimal + self._n_expert
+        weights = None
+        if self.objective not in ("unweighted", "max_expert_density"):
+            weights = self.density_weights if self.density_weights is not None else self.compute_density_weights()
+            self._log_weight_statistics(weights)
+        coefficients = sample_coefficients(self.objective, weights, n_all, self.weight_temperature, self.max_weight)
+        return coefficients.to(self.device), weights
+
+    def _policy_updates(
+        self,
+        total_timesteps: int,
+        callback: BaseCallback,
+        log_interval: int,
+        coefficients: th.Tensor,
+        weights: th.Tensor | None,
+    ) -> None:
+        """The hot loop: no host sync except every ``log_interval`` updates."""
+        self.policy.set_training_mode(True)
+        optimizer = self.policy.optimizer
+        loss_fn = LOSSES.get(self.objective)
+        part = "expert" if self.policy_data == "demonstrations" else "all"
+        low = self._n_suboptimal if part == "expert" else 0
+        high = self._n_suboptimal + self._n_expert
+        sums = th.zeros(3, device=self.device)
+        self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+        self._update_learning_rate(optimizer)
+        interval_start, interval_updates = time.time(), 0
+        while self.num_timesteps < total_timesteps:
+            index = th.randint(low, high, (self.batch_size,), device=self.device)
+            obs, actions = self._observations[index], self._actions[index]
+            predicted = self.policy(obs)
+            if self.objective == "max_expert_density":
+                loss = max_expert_density_loss(self.expert_density.log_density(obs, predicted, self.n_importance_samples))
+            else:
+                squared_errors = (predicted - actions).pow(2).sum(-1)
+                loss = loss_fn(squared_errors, coefficients[index])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            if weights is not None:
+                batch_weights = weights[index]
+                sums += th.stack([loss.detach(), batch_weights.mean(), (batch_weights < 0).float().mean()])
+            else:
+                sums[0] += loss.detach()
+            self.num_timesteps += 1
+            self._n_updates += 1
+            interval_updates += 1
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if self.num_timesteps % log_interval == 0 or self.num_timesteps == total_timesteps:
+                means = (sums / interval_updates).tolist()
+                self._check_finite(means[:1], "policy training", self.num_timesteps, "lower learning_rate")
+                self._dump_policy_logs(means, weights is not None, interval_updates / (time.time() - interval_start))
+                sums.zero_()
+                interval_start, interval_updates = time.time(), 0
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                self._update_learning_rate(optimizer)
+        self.policy.set_training_mode(False)
+
+    def _dump_policy_logs(self, means: list[float], has_weights: bool, updates_per_s: float) -> None:
+        self.logger.record("train/policy_loss", means[0])
+        if has_weights:
+            self.logger.record("train/weight_mean", means[1])
+            self.logger.record("train/negative_weight_fraction", means[2])
+        self.logger.record("train/n_updates", self._n_updates)
+        self.logger.record("time/updates_per_s", updates_per_s)
+        self.logger.record("time/total_timesteps", self.num_timesteps)
+        self.logger.dump(step=self.num_timesteps)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, _UpdateProgressBar()])
+        callback.init_callback(self)
+        return callback
+
+    # ------------------------------------------------------------ inference
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, Any],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for one observation or a batch, with SB3's semantics (the policy is deterministic).
+
+        Accepts the env's own observations: flat arrays, or (nested) dicts for Dict observation spaces.
+        """
+        return self.policy.predict(self._flat_observation(observation), state, episode_start, deterministic)
+
+    def _flat_observation(self, observation: Any) -> np.ndarray:
+        space = getattr(self, "dataset_observation_space", self.observation_space)
+        if isinstance(observation, dict):
+            if not isinstance(space, spaces.Dict):
+                raise ValueError(f"Got a dict observation, but the model's observation space is {space}.")
+            batched = _is_batched_dict(observation, space)
+            batch = observation if batched else _add_batch_axis(observation)
+            flat = flatten_batch(space, batch)
+            return flat if batched else flat[0]
+        array = np.asarray(observation)
+        if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+            raise TypeError(f"Observation must be numeric, got dtype {array.dtype}. Pass a float array.")
+        flat_dim = int(np.prod(self.observation_space.shape))
+        original_shape = tuple(space.shape) if isinstance(space, spaces.Box) else (flat_dim,)
+        if array.shape == original_shape or array.shape == (flat_dim,):
+            return array.reshape(flat_dim)
+        if array.shape[1:] == original_shape or array.shape[1:] == (flat_dim,):
+            return array.reshape(len(array), flat_dim)
+        raise ValueError(
+            f"Observation has shape {array.shape}, expected {original_shape} for one observation or "
+            f"(n, {', '.join(map(str, original_shape))}) for a batch."
+        )
+
+    # ---------------------------------------------------------- save / load
+    def save(self, path: str | Path, exclude: Any = None, include: Any = None) -> None:
+        """Save to a zip (atomically: a temporary file renamed into place). Nothing in it needs pickle."""
+        serialization.save_model(self, path)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfADR],
+        path: str | Path,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfADR:
+        """Load a model saved by :meth:`save`; no code from the file is executed (no unpickling).
+
+        :param path: the zip file (``.zip`` is added when missing)
+        :param env: env to attach (optional: not needed to predict)
+        :param device: device to load onto
+        :param kwargs: attributes to override after loading (e.g. ``dataset=`` to continue learning elsewhere)
+        """
+        return serialization.load_model(cls, path, env=env, device=device, overrides=kwargs)
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto"):
+        """Load parameters from a dict (``get_parameters``) or from a file saved by :meth:`save`."""
+        if not isinstance(load_path_or_dict, dict):
+            load_path_or_dict = serialization.read_parameters(load_path_or_dict, device=device)
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        self.density_weights = None
+
+    def save_density(self, path: str | Path) -> None:
+        """Save both trained estimators (for ``density_from=``, so ablations can share them)."""
+        if not self.density_trained:
+            raise RuntimeError("The density estimators are not trained yet: call pretrain_density() first.")
+        serialization.save_density(self, path)
+
+    def load_density(self, path: str | Path) -> None:
+        """Load estimators saved by :meth:`save_density` (their configuration must match this model)."""
+        serialization.load_density(self, path)
+        self.density_trained = True
+        self.density_weights = None
+
+
+def _env_id(env: gym.Env | VecEnv | None) -> str | None:
+    if env is None:
+        return None
+    if isinstance(env, VecEnv):
+        specs = env.get_attr("spec")
+        return specs[0].id if specs and specs[0] is not None else None
+    return env.spec.id if env.spec is not None else None
+
+
+def _is_batched_dict(observation: dict, space: spaces.Dict) -> bool:
+    key, subspace = next(iter(space.spaces.items()))
+    value = observation[key]
+    if isinstance(subspace, spaces.Dict):
+        return _is_batched_dict(value, subspace)
+    return np.asarray(value).ndim == len(subspace.shape) + 1
+
+
+def _add_batch_axis(observation: Any) -> Any:
+    if isinstance(observation, dict):
+        return {key: _add_batch_axis(value) for key, value in observation.items()}
+    return np.asarray(observation)[None]

@@ -1,0 +1,284 @@
+"""Data layer: Minari datasets -> flat transition arrays for ADR.
+
+Everything ADR trains on passes through here: dataset ids are resolved (locally, then with Minari's own
+download mechanism), episodes are split exactly as Minari stores them (terminations *or* truncations, unlike
+the public code which splits on terminals only), the top-k demonstrations are chosen by return, nested Dict
+observations are flattened the Gymnasium way, and non-finite values are refused before any training starts.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import minari
+import numpy as np
+from gymnasium import spaces
+from minari import MinariDataset
+
+# Default (dataset, demonstrations) ids for the envs of the paper, on the official Minari remote.
+# Adroit and Kitchen take their single demonstration from the same dataset (paper, "Datasets"), n_demos=1.
+DEFAULT_DATASETS: dict[str, tuple[str, str]] = {
+    "Hopper-v5": ("mujoco/hopper/medium-v0", "mujoco/hopper/expert-v0"),
+    "HalfCheetah-v5": ("mujoco/halfcheetah/medium-v0", "mujoco/halfcheetah/expert-v0"),
+    "Walker2d-v5": ("mujoco/walker2d/medium-v0", "mujoco/walker2d/expert-v0"),
+    "Ant-v5": ("mujoco/ant/medium-v0", "mujoco/ant/expert-v0"),
+    "AdroitHandDoor-v1": ("D4RL/door/human-v2", "D4RL/door/human-v2"),
+    "AdroitHandPen-v1": ("D4RL/pen/human-v2", "D4RL/pen/human-v2"),
+    "AdroitHandHammer-v1": ("D4RL/hammer/human-v2", "D4RL/hammer/human-v2"),
+    "AdroitHandRelocate-v1": ("D4RL/relocate/human-v2", "D4RL/relocate/human-v2"),
+    "FrankaKitchen-v1": ("D4RL/kitchen/mixed-v2", "D4RL/kitchen/mixed-v2"),
+}
+
+
+class DatasetNotFoundError(FileNotFoundError):
+    """A Minari dataset id that is neither local nor downloadable."""
+
+
+@dataclass
+class TransitionSet:
+    """Flat (observation, action) pairs of a set of episodes.
+
+    :param observations: ``(N, obs_dim)`` float32, flattened observations (the T+1-th observation of each
+        episode is dropped: it has no action)
+    :param actions: ``(N, act_dim)`` float32
+    :param episode_returns: undiscounted return of each episode kept
+    :param episode_lengths: number of transitions of each episode kept
+    :param name: where the data came from, for error messages and logs
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    episode_returns: np.ndarray
+    episode_lengths: np.ndarray
+    name: str
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @staticmethod
+    def concatenate(parts: Sequence[TransitionSet], name: str) -> TransitionSet:
+        """Join several sets into one (used for D = D^ u D*)."""
+        return TransitionSet(
+            observations=np.concatenate([p.observations for p in parts]),
+            actions=np.concatenate([p.actions for p in parts]),
+            episode_returns=np.concatenate([p.episode_returns for p in parts]),
+            episode_lengths=np.concatenate([p.episode_lengths for p in parts]),
+            name=name,
+        )
+
+
+def dataset_name(dataset: MinariDataset | str) -> str:
+    """A readable name: the dataset id."""
+    return dataset if isinstance(dataset, str) else dataset.spec.dataset_id
+
+
+def resolve_dataset(dataset: MinariDataset | str, role: str, download: bool = True) -> MinariDataset:
+    """Return a loaded Minari dataset from an id or a dataset.
+
+    Local datasets (under ``MINARI_DATASETS_PATH``) are used first; otherwise, when ``download`` is true, the
+    dataset is fetched with Minari's own download mechanism (needs ``huggingface_hub`` and network).
+
+    :param dataset: a Minari id (``namespace/name-vN``) or a ``MinariDataset``
+    :param role: the argument it was given as (``"dataset"`` or ``"demonstrations"``), for error messages
+    :param download: try Minari's download when the id is not local
+    :return: the dataset
+    """
+    if isinstance(dataset, MinariDataset):
+        return dataset
+    if not isinstance(dataset, str):
+        raise TypeError(f"`{role}` must be a Minari dataset id (str) or a minari.MinariDataset, got {type(dataset)}.")
+    try:
+        minari.dataset.minari_dataset.parse_dataset_id(dataset)
+    except Exception as error:
+        raise ValueError(
+            f"`{role}`={dataset!r} is not a valid Minari dataset id: ids look like 'mujoco/hopper/medium-v0' "
+            "(a version suffix -vN is required)."
+        ) from error
+    try:
+        return minari.load_dataset(dataset, download=False)
+    except FileNotFoundError:
+        pass
+    how_to_get = (
+        f"Get it with `minari download {dataset}` (needs network and `pip install 'minari[hf]'`), or make a local "
+        "dataset with `sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR` and pass its id (local datasets live under "
+        f"MINARI_DATASETS_PATH, now {os.environ.get('MINARI_DATASETS_PATH', '~/.minari/datasets')})."
+    )
+    if not download:
+        raise DatasetNotFoundError(f"`{role}`: Minari dataset {dataset!r} is not available locally. {how_to_get}")
+    try:
+        minari.download_dataset(dataset)
+        return minari.load_dataset(dataset, download=False)
+    except Exception as error:  # network errors, missing huggingface_hub, unknown remote ids
+        raise DatasetNotFoundError(
+            f"`{role}`: Minari dataset {dataset!r} is not local and could not be downloaded "
+            f"({type(error).__name__}: {str(error)[:200]}). {how_to_get}"
+        ) from error
+
+
+def flatten_batch(space: spaces.Space, observations) -> np.ndarray:
+    """Flatten a batch of observations the way ``gymnasium.spaces.flatten`` flattens one.
+
+    Dict spaces are concatenated in the order of their keys in the space (Gymnasium sorts them), recursively,
+    so the result equals ``np.stack([spaces.flatten(space, o) for o in batch])`` and matches
+    ``gymnasium.wrappers.FlattenObservation``.
+
+    :param space: the observation space of one observation
+    :param observations: an array ``(N, *shape)`` for a Box, or a (nested) dict of such arrays for a Dict
+    :return: ``(N, flatdim)`` float32
+    """
+    if isinstance(space, spaces.Dict):
+        if not isinstance(observations, dict):
+            raise TypeError(f"Expected a dict of observations for {space}, got {type(observations)}.")
+        missing = set(space.spaces) - set(observations)
+        if missing:
+            raise KeyError(f"Observation dict lacks the keys {sorted(missing)} of the observation space.")
+        parts = [flatten_batch(subspace, observations[key]) for key, subspace in space.spaces.items()]
+        return np.concatenate(parts, axis=1)
+    if isinstance(space, spaces.Tuple):
+        return np.concatenate([flatten_batch(s, o) for s, o in zip(space.spaces, observations)], axis=1)
+    if isinstance(space, spaces.Box):
+        array = np.asarray(observations)
+        return array.reshape(array.shape[0], -1).astype(np.float32, copy=False)
+    raise TypeError(f"Unsupported observation space {space}: ADR supports Box, Dict and Tuple of Box.")
+
+
+def flat_observation_space(space: spaces.Space) -> spaces.Box:
+    """The flat Box the policy works on (``gymnasium.spaces.flatten_space`` as float32)."""
+    flat = spaces.flatten_space(space)
+    if not isinstance(flat, spaces.Box):
+        raise TypeError(f"Observation space {space} does not flatten to a Box.")
+    return spaces.Box(low=flat.low.astype(np.float32), high=flat.high.astype(np.float32), dtype=np.float32)
+
+
+def check_action_space(action_space: spaces.Space, source: str) -> None:
+    """ADR regresses continuous actions: refuse anything but a bounded Box."""
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(
+            f"ADR needs a continuous (Box) action space, but {source} has {action_space}. "
+            "Discrete or other action spaces are not supported."
+        )
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(f"The action space of {source} must have finite bounds, got {action_space}.")
+
+
+def _same_space(a: spaces.Space, b: spaces.Space) -> bool:
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, spaces.Box):
+        return a.shape == b.shape and np.allclose(a.low, b.low) and np.allclose(a.high, b.high)
+    if isinstance(a, spaces.Dict):
+        return list(a.spaces) == list(b.spaces) and all(_same_space(a[k], b[k]) for k in a.spaces)
+    if isinstance(a, spaces.Tuple):
+        return len(a.spaces) == len(b.spaces) and all(_same_space(x, y) for x, y in zip(a.spaces, b.spaces))
+    return a == b
+
+
+def check_same_spaces(
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    dataset: MinariDataset,
+    role: str,
+    reference: str,
+) -> None:
+    """Refuse a dataset whose spaces disagree with the env (or with the other dataset)."""
+    name = dataset_name(dataset)
+    if not _same_space(observation_space, dataset.observation_space):
+        raise ValueError(
+            f"`{role}` ({name}) has observation space {dataset.observation_space}, but {reference} has "
+            f"{observation_space}. Use a dataset recorded on the same environment (and env version)."
+        )
+    if not _same_space(action_space, dataset.action_space):
+        raise ValueError(
+            f"`{role}` ({name}) has action space {dataset.action_space}, but {reference} has {action_space}. "
+            "Use a dataset recorded on the same environment (and env version)."
+        )
+
+
+def _episode_arrays(episode, observation_space: spaces.Space) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    actions = np.asarray(episode.actions, dtype=np.float32).reshape(len(episode), -1)
+    observations = flatten_batch(observation_space, episode.observations)[: len(episode)]
+    rewards = np.asarray(episode.rewards, dtype=np.float64)
+    return observations, actions, rewards
+
+
+def _check_finite(name: str, what: str, array: np.ndarray) -> None:
+    bad_rows = ~np.isfinite(array.reshape(len(array), -1)).all(axis=1)
+    if bad_rows.any():
+        raise ValueError(
+            f"Dataset {name!r} has {int(bad_rows.sum())} row(s) with NaN or inf {what} (first at row "
+            f"{int(np.argmax(bad_rows))} of {len(array)}). Clean the dataset (drop or repair those episodes) first."
+        )
+
+
+def load_transitions(
+    dataset: MinariDataset,
+    role: str,
+    top_k: int | None = None,
+) -> TransitionSet:
+    """Read a Minari dataset into flat arrays, optionally keeping only its ``top_k`` episodes by return.
+
+    The episodes are exactly Minari's (split on termination or truncation). Ties in return keep file order.
+
+    :param dataset: the dataset
+    :param role: the argument it was given as, for error messages
+    :param top_k: keep the k episodes with the highest undiscounted return (``None``: keep all)
+    :return: the transitions
+    """
+    name = dataset_name(dataset)
+    n_episodes = dataset.total_episodes
+    if n_episodes == 0 or dataset.total_steps == 0:
+        raise ValueError(f"`{role}` ({name}) is empty: it has no episodes. Pass a dataset with data.")
+    if top_k is not None and not 1 <= top_k <= n_episodes:
+        raise ValueError(
+            f"n_demos={top_k} is out of range for `{role}` ({name}), which has {n_episodes} episodes: "
+            f"choose 1 <= n_demos <= {n_episodes}."
+        )
+    observations, actions, returns, lengths = [], [], [], []
+    for episode in dataset.iterate_episodes():
+        obs, act, rew = _episode_arrays(episode, dataset.observation_space)
+        observations.append(obs)
+        actions.append(act)
+        returns.append(rew.sum())
+        lengths.append(len(act))
+        _check_finite(name, "rewards", rew[:, None])
+    returns_array = np.asarray(returns, dtype=np.float64)
+    keep = np.arange(len(returns)) if top_k is None else top_k_indices(returns_array, top_k)
+    result = TransitionSet(
+        observations=np.concatenate([observations[i] for i in keep]),
+        actions=np.concatenate([actions[i] for i in keep]),
+        episode_returns=returns_array[keep],
+        episode_lengths=np.asarray(lengths)[keep],
+        name=name if top_k is None else f"{name} (top {top_k} episodes by return)",
+    )
+    if len(result) == 0:
+        raise ValueError(f"`{role}` ({name}) has no transitions. Pass a dataset with data.")
+    _check_finite(name, "observations", result.observations)
+    _check_finite(name, "actions", result.actions)
+    return result
+
+
+def top_k_indices(returns: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k largest returns, in file order among ties (a stable sort, highest first)."""
+    order = np.argsort(-np.asarray(returns), kind="stable")
+    return np.sort(order[:k])
+
+
+def observation_statistics(observations: np.ndarray, eps: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std of D's observations for normalisation (std floored at ``eps``, as in CORL)."""
+    mean = observations.mean(axis=0, dtype=np.float64)
+    std = observations.std(axis=0, dtype=np.float64)
+    return mean.astype(np.float32), np.maximum(std, eps).astype(np.float32)
+
+
+def recover_env(dataset: MinariDataset) -> gym.Env:
+    """The evaluation env recorded in the dataset's metadata (``dataset.recover_environment``)."""
+    try:
+        return dataset.recover_environment(eval_env=True)
+    except Exception as error:
+        raise ValueError(
+            f"Could not recover an environment from dataset {dataset_name(dataset)!r} ({error}). "
+            "Pass `env=` explicitly."
+        ) from error

@@ -1,0 +1,265 @@
+"""Behaviour-density estimators: VAE and VQ-VAE with importance-sampled log-densities (paper Eq. 4-5, 6-7).
+
+Both classes take raw (flattened) observations and normalise them with statistics kept as buffers, so a saved
+estimator carries everything needed to evaluate ``log p(a|s)``. Architecture as the authors' public code
+(SPOT-style): encoder ``(s, a) -> 750 -> 750`` (ReLU), Gaussian posterior with ``log_std`` clamped to
+``[-4, 15]``, latent dim ``2 * act_dim``; decoder ``(s, z) -> 750 -> 750 -> act_dim``, tanh, scaled to the
+action bounds. The decoder is Gaussian with fixed standard deviation ``sqrt(beta / 4)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+LOG_STD_MIN, LOG_STD_MAX = -4.0, 15.0
+_LOG_2PI = math.log(2.0 * math.pi)
+# sigmoid(exp(x)) is exactly 1 in float32 beyond this, and exp would overflow to inf (inf * 0 = NaN in backward)
+_MAX_LOG_DENSITY_FOR_EXP = 30.0
+
+
+def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor | float) -> th.Tensor:
+    """Log-density of a diagonal Gaussian, summed over the last dimension."""
+    log_std = th.as_tensor(log_std, dtype=x.dtype, device=x.device)
+    z = (x - mean) * th.exp(-log_std)
+    return (-0.5 * z.pow(2) - log_std - 0.5 * _LOG_2PI).sum(-1)
+
+
+def importance_sampled_log_density(
+    decoder_mean: Callable[[th.Tensor], th.Tensor],
+    actions: th.Tensor,
+    posterior_mean: th.Tensor,
+    posterior_log_std: th.Tensor,
+    decoder_log_std: float,
+    n_samples: int = 1,
+) -> th.Tensor:
+    """``log p(a|s)`` by importance sampling with the posterior as proposal (paper Eq. 5, L = ``n_samples``).
+
+    ``log p(a|s) ~ logsumexp_l [log N(a; dec(s, z_l), sd^2) + log N(z_l; 0, I) - log q(z_l|s,a)] - log L``,
+    ``z_l ~ q(z|s,a)`` (reparameterised, so the estimate is differentiable).
+
+    :param decoder_mean: maps latents ``(L, N, latent)`` to decoded actions ``(L, N, act_dim)``
+    :param actions: ``(N, act_dim)``
+    :param posterior_mean: ``(N, latent)`` mean of q(z|s,a)
+    :param posterior_log_std: ``(N, latent)`` log std of q(z|s,a)
+    :param decoder_log_std: log of the decoder's fixed standard deviation
+    :param n_samples: L, the number of importance samples
+    :return: ``(N,)`` log-densities
+    """
+    noise = th.randn((n_samples, *posterior_mean.shape), dtype=posterior_mean.dtype, device=posterior_mean.device)
+    latents = posterior_mean + th.exp(posterior_log_std) * noise
+    log_likelihood = gaussian_log_prob(actions, decoder_mean(latents), decoder_log_std)
+    log_prior = gaussian_log_prob(latents, th.zeros_like(latents), 0.0)
+    log_proposal = gaussian_log_prob(latents, posterior_mean, posterior_log_std)
+    return th.logsumexp(log_likelihood + log_prior - log_proposal, dim=0) - math.log(n_samples)
+
+
+def _mlp(in_dim: int, hidden: int, out_dim: int, n_hidden: int = 2, final_relu: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    last = in_dim
+    for _ in range(n_hidden):
+        layers += [nn.Linear(last, hidden), nn.ReLU()]
+        last = hidden
+    layers.append(nn.Linear(last, out_dim))
+    if final_relu:
+        layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class VAE(nn.Module):
+    """Conditional VAE density estimator of ``p(a|s)`` (the paper's VAE-1 / SPOT's VAE).
+
+    :param obs_dim: flat observation size
+    :param act_dim: action size
+    :param action_low: lower action bounds (the decoder's tanh is scaled to them)
+    :param action_high: upper action bounds
+    :param hidden_dim: width of the encoder and decoder (750 in the public code)
+    :param latent_dim: latent size (default ``2 * act_dim``, as the public code)
+    :param beta: KL weight of the ELBO (0.5); the decoder's std is ``sqrt(beta / 4)``
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        action_low: Any,
+        action_high: Any,
+        hidden_dim: int = 750,
+        latent_dim: int | None = None,
+        beta: float = 0.5,
+    ) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.latent_dim = latent_dim or 2 * act_dim
+        self.hidden_dim = hidden_dim
+        self.beta = beta
+        self.decoder_log_std = 0.5 * math.log(beta / 4.0)
+        low = th.as_tensor(action_low, dtype=th.float32).reshape(act_dim)
+        high = th.as_tensor(action_high, dtype=th.float32).reshape(act_dim)
+        self.register_buffer("action_scale", (high - low) / 2.0)
+        self.register_buffer("action_bias", (high + low) / 2.0)
+        self.register_buffer("obs_mean", th.zeros(obs_dim))
+        self.register_buffer("obs_std", th.ones(obs_dim))
+        self._build_encoder()
+        self.decoder = _mlp(obs_dim + self.latent_dim, hidden_dim, act_dim)
+
+    def _build_encoder(self) -> None:
+        self.encoder = _mlp(self.obs_dim + self.act_dim, self.hidden_dim, self.hidden_dim, n_hidden=1, final_relu=True)
+        self.mean_head = nn.Linear(self.hidden_dim, self.latent_dim)
+        self.log_std_head = nn.Linear(self.hidden_dim, self.latent_dim)
+
+    def set_observation_statistics(self, mean: Any, std: Any) -> None:
+        """Use these statistics (those of the training set D) to normalise observations."""
+        self.obs_mean.copy_(th.as_tensor(mean, dtype=th.float32))
+        self.obs_std.copy_(th.as_tensor(std, dtype=th.float32))
+
+    def normalize(self, observations: th.Tensor) -> th.Tensor:
+        return (observations - self.obs_mean) / self.obs_std
+
+    def posterior(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Mean and log std of ``q(z|s,a)`` and the auxiliary loss (0 for a VAE). ``obs`` is normalised."""
+        hidden = self.encoder(th.cat([obs, actions], dim=-1))
+        log_std = self.log_std_head(hidden).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean_head(hidden), log_std, hidden.new_zeros(())
+
+    def decode(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
+        """Decoded action for normalised ``obs`` ``(N, obs_dim)`` and latents ``(..., N, latent)``."""
+        obs = obs.expand(*latents.shape[:-1], obs.shape[-1])
+        out = th.tanh(self.decoder(th.cat([obs, latents], dim=-1)))
+        return out * self.action_scale + self.action_bias
+
+    def elbo_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Negative ELBO as the public code computes it: ``MSE(dec(s, z), a) + beta * KL(q || N(0, I))``
+
+        plus the auxiliary (VQ) loss of the encoder.
+        """
+        obs = self.normalize(observations)
+        mean, log_std, aux_loss = self.posterior(obs, actions)
+        latents = mean + th.exp(log_std) * th.randn_like(mean)
+        reconstruction = F.mse_loss(self.decode(obs, latents), actions)
+        kl = (-log_std + 0.5 * (th.exp(2.0 * log_std) + mean.pow(2)) - 0.5).mean()
+        return reconstruction + self.beta * kl + aux_loss
+
+    def log_density(self, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1) -> th.Tensor:
+        """Importance-sampled ``log p(a|s)`` for raw observations ``(N, obs_dim)`` and actions ``(N, act_dim)``."""
+        obs = self.normalize(observations)
+        mean, log_std, _ = self.posterior(obs, actions)
+        return importance_sampled_log_density(
+            lambda z: self.decode(obs, z), actions, mean, log_std, self.decoder_log_std, n_samples
+        )
+
+    def config(self) -> dict[str, Any]:
+        """Plain-data constructor arguments (for saving without pickle)."""
+        return {
+            "class": type(self).__name__,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden_dim": self.hidden_dim,
+            "latent_dim": self.latent_dim,
+            "beta": self.beta,
+        }
+
+
+class VQVAE(VAE):
+    """VQ-VAE density estimator (the paper's practical choice).
+
+    The encoder trunk ``(s, a) -> 750 -> 750`` (ReLU) output ``z_e`` is snapped to its nearest codebook vector
+    ``e``; the Gaussian posterior heads read ``e``. VQ loss ``||sg[e] - z_e||^2 + ||e - sg[z_e]||^2``.
+    ``straight_through=True`` passes the heads' gradient to the trunk (the standard VQ-VAE estimator, an
+    improvement over the public code, which has none: set ``straight_through=False`` to reproduce it).
+
+    :param codebook_size: number of codebook vectors (256 in the public code, 4096 in the paper's table)
+    :param straight_through: use the straight-through gradient estimator
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        action_low: Any,
+        action_high: Any,
+        hidden_dim: int = 750,
+        latent_dim: int | None = None,
+        beta: float = 0.5,
+        codebook_size: int = 256,
+        straight_through: bool = True,
+    ) -> None:
+        self.codebook_size = codebook_size
+        self.straight_through = straight_through
+        super().__init__(obs_dim, act_dim, action_low, action_high, hidden_dim, latent_dim, beta)
+
+    def _build_encoder(self) -> None:
+        super()._build_encoder()
+        self.codebook = nn.Embedding(self.codebook_size, self.hidden_dim)
+        self.codebook.weight.data.uniform_(-1.0 / self.codebook_size, 1.0 / self.codebook_size)
+
+    def quantize(self, encoded: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Nearest codebook vectors of ``encoded`` ``(N, hidden)`` and the VQ loss."""
+        codebook = self.codebook.weight
+        distances = encoded.pow(2).sum(-1, keepdim=True) - 2.0 * encoded @ codebook.T + codebook.pow(2).sum(-1)
+        quantized = codebook[distances.argmin(dim=-1)]
+        vq_loss = F.mse_loss(encoded, quantized.detach()) + F.mse_loss(quantized, encoded.detach())
+        if self.straight_through:
+            quantized = encoded + (quantized - encoded).detach()
+        return quantized, vq_loss
+
+    def posterior(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        quantized, vq_loss = self.quantize(self.encoder(th.cat([obs, actions], dim=-1)))
+        log_std = self.log_std_head(quantized).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean_head(quantized), log_std, vq_loss
+
+    def config(self) -> dict[str, Any]:
+        return {**super().config(), "codebook_size": self.codebook_size, "straight_through": self.straight_through}
+
+
+DENSITY_ESTIMATORS: dict[str, type[VAE]] = {"vae": VAE, "vqvae": VQVAE}
+
+
+def make_density_estimator(name: str, obs_dim: int, act_dim: int, action_low: Any, action_high: Any, **kwargs) -> VAE:
+    """Build the estimator named ``name`` (``"vae"`` or ``"vqvae"``)."""
+    if name not in DENSITY_ESTIMATORS:
+        raise ValueError(f"Unknown density_estimator={name!r}: choose one of {sorted(DENSITY_ESTIMATORS)}.")
+    return DENSITY_ESTIMATORS[name](obs_dim, act_dim, action_low, action_high, **kwargs)
+
+
+def adversarial_density_term(
+    estimator: VAE,
+    expert_obs: th.Tensor,
+    expert_actions: th.Tensor,
+    suboptimal_obs: th.Tensor,
+    suboptimal_actions: th.Tensor,
+    n_samples: int = 1,
+) -> th.Tensor:
+    """The ADE term (paper Eq. 6): ``E_D^[sigmoid(P*(a|s))] - E_D*[sigmoid(P*(a|s))]``.
+
+    Minimising it raises the expert density on ``D*`` and lowers it on ``D^``. ``P = exp(log P)``; the
+    log-density is capped at 30 before ``exp`` (where sigmoid is already exactly 1) so no inf enters the graph.
+    """
+
+    def squashed_density(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        log_p = estimator.log_density(obs, actions, n_samples)
+        return th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
+
+    return squashed_density(suboptimal_obs, suboptimal_actions).mean() - squashed_density(
+        expert_obs, expert_actions
+    ).mean()
+
+
+@th.no_grad()
+def chunked_log_density(
+    estimator: VAE, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1, chunk_size: int = 65_536
+) -> th.Tensor:
+    """``log p(a|s)`` for a whole dataset, in chunks, without gradients."""
+    was_training = estimator.training
+    estimator.eval()
+    out = th.empty(len(actions), dtype=th.float32, device=actions.device)
+    for start in range(0, len(actions), chunk_size):
+        stop = start + chunk_size
+        out[start:stop] = estimator.log_density(observations[start:stop], actions[start:stop], n_samples)
+    estimator.train(was_training)
+    return out

@@ -1,0 +1,112 @@
+"""The ADR policy: a deterministic MLP regressing actions, with observation normalisation inside."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+# Activations that can be saved by name (models are saved without pickle, see ADR.save).
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "ReLU": nn.ReLU,
+    "Tanh": nn.Tanh,
+    "ELU": nn.ELU,
+    "LeakyReLU": nn.LeakyReLU,
+    "GELU": nn.GELU,
+    "SiLU": nn.SiLU,
+}
+
+
+class ADRPolicy(BasePolicy):
+    """Deterministic MLP policy ``pi(s)``: ``net_arch`` hidden layers, tanh scaled to the action bounds.
+
+    The observation mean and std of the training set D are registered buffers, so they are saved with the
+    parameters and loaded with ``weights_only=True``. Observations are the flat Box that ADR derives from the
+    env's (possibly nested Dict) observation space.
+
+    :param observation_space: flat Box observation space
+    :param action_space: bounded Box action space
+    :param lr_schedule: learning-rate schedule (for the optimizer)
+    :param net_arch: hidden layer sizes (public code: [256, 256])
+    :param activation_fn: activation class, or its name in :data:`ACTIVATIONS`
+    :param normalize_observations: normalise observations with D's statistics
+    :param optimizer_class: optimizer (Adam)
+    :param optimizer_kwargs: extra optimizer arguments
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] | str = nn.ReLU,
+        normalize_observations: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=False,
+        )
+        if isinstance(activation_fn, str):
+            if activation_fn not in ACTIVATIONS:
+                raise ValueError(f"Unknown activation_fn={activation_fn!r}: choose one of {sorted(ACTIVATIONS)}.")
+            activation_fn = ACTIVATIONS[activation_fn]
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        if any(int(width) <= 0 for width in self.net_arch):
+            raise ValueError(f"net_arch={self.net_arch} must contain positive layer sizes.")
+        self.activation_fn = activation_fn
+        self.normalize_observations = normalize_observations
+        obs_dim = int(np.prod(observation_space.shape))
+        act_dim = int(np.prod(action_space.shape))
+        layers: list[nn.Module] = []
+        last = obs_dim
+        for width in self.net_arch:
+            layers += [nn.Linear(last, width), activation_fn()]
+            last = width
+        layers.append(nn.Linear(last, act_dim))
+        self.mlp = nn.Sequential(*layers)
+        low = th.as_tensor(action_space.low, dtype=th.float32).reshape(act_dim)
+        high = th.as_tensor(action_space.high, dtype=th.float32).reshape(act_dim)
+        self.register_buffer("action_scale", (high - low) / 2.0)
+        self.register_buffer("action_bias", (high + low) / 2.0)
+        self.register_buffer("obs_mean", th.zeros(obs_dim))
+        self.register_buffer("obs_std", th.ones(obs_dim))
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def set_observation_statistics(self, mean: Any, std: Any) -> None:
+        """Normalise observations with these statistics (those of D)."""
+        self.obs_mean.copy_(th.as_tensor(mean, dtype=th.float32))
+        self.obs_std.copy_(th.as_tensor(std, dtype=th.float32))
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        """Actions for a batch of flat observations ``(N, obs_dim)``, inside the action bounds."""
+        assert isinstance(obs, th.Tensor), "ADRPolicy works on flat observations; ADR.predict flattens Dicts"
+        obs = obs.float().reshape(len(obs), -1)
+        if self.normalize_observations:
+            obs = (obs - self.obs_mean) / self.obs_std
+        return th.tanh(self.mlp(obs)) * self.action_scale + self.action_bias
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        return self(observation)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            normalize_observations=self.normalize_observations,
+        )
+        return data
+
+
+MlpPolicy = ADRPolicy
