@@ -514,7 +514,8 @@ class ADR(BaseAlgorithm):
             obs, actions = self._observations[index], self._actions[index]
             predicted = self.policy(obs)
             if self.objective == "max_expert_density":
-                loss = max_expert_density_loss(self.expert_density.log_density(obs, predicted, self.n_importance_samples))
+                log_density = self.expert_density.log_density(obs, predicted, self.n_importance_samples)
+                loss = max_expert_density_loss(log_density)
             else:
                 squared_errors = (predicted - actions).pow(2).sum(-1)
                 loss = loss_fn(squared_errors, coefficients[index])

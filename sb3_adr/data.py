@@ -138,7 +138,7 @@ def flatten_batch(space: spaces.Space, observations) -> np.ndarray:
         parts = [flatten_batch(subspace, observations[key]) for key, subspace in space.spaces.items()]
         return np.concatenate(parts, axis=1)
     if isinstance(space, spaces.Tuple):
-        return np.concatenate([flatten_batch(s, o) for s, o in zip(space.spaces, observations)], axis=1)
+        return np.concatenate([flatten_batch(s, o) for s, o in zip(space.spaces, observations, strict=True)], axis=1)
     if isinstance(space, spaces.Box):
         array = np.asarray(observations)
         return array.reshape(array.shape[0], -1).astype(np.float32, copy=False)
@@ -172,7 +172,8 @@ def _same_space(a: spaces.Space, b: spaces.Space) -> bool:
     if isinstance(a, spaces.Dict):
         return list(a.spaces) == list(b.spaces) and all(_same_space(a[k], b[k]) for k in a.spaces)
     if isinstance(a, spaces.Tuple):
-        return len(a.spaces) == len(b.spaces) and all(_same_space(x, y) for x, y in zip(a.spaces, b.spaces))
+        pairs = zip(a.spaces, b.spaces, strict=False)
+        return len(a.spaces) == len(b.spaces) and all(_same_space(x, y) for x, y in pairs)
     return a == b
 
 

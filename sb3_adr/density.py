@@ -245,9 +245,10 @@ def adversarial_density_term(
         log_p = estimator.log_density(obs, actions, n_samples)
         return th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
 
-    return squashed_density(suboptimal_obs, suboptimal_actions).mean() - squashed_density(
-        expert_obs, expert_actions
-    ).mean()
+    return (
+        squashed_density(suboptimal_obs, suboptimal_actions).mean()
+        - squashed_density(expert_obs, expert_actions).mean()
+    )
 
 
 @th.no_grad()
