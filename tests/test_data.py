@@ -1,0 +1,115 @@
+"""Data layer: flattening, top-k selection, normalisation statistics, bad data refused with clear errors."""
+
+import gymnasium as gym
+import minari
+import numpy as np
+import pytest
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sb3_adr.data import (
+    DatasetNotFoundError,
+    flatten_batch,
+    load_transitions,
+    observation_statistics,
+    resolve_dataset,
+    top_k_indices,
+)
+
+
+def nested_space(draw_sizes):
+    inner = spaces.Dict({f"k{i}": spaces.Box(-1, 1, (size,)) for i, size in enumerate(draw_sizes)})
+    return spaces.Dict({"observation": spaces.Box(-5, 5, (3, 2)), "goal": inner, "a_scalar": spaces.Box(0, 1, ())})
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.integers(1, 4), min_size=1, max_size=3), st.integers(1, 6), st.integers(0, 10_000))
+def test_flatten_batch_equals_gymnasium_flatten(sizes, batch, seed):
+    space = nested_space(sizes)
+    space.seed(seed)
+    samples = [space.sample() for _ in range(batch)]
+
+    def stack(items):
+        if isinstance(items[0], dict):
+            return {key: stack([item[key] for item in items]) for key in items[0]}
+        return np.stack(items)
+
+    expected = np.stack([spaces.flatten(space, sample) for sample in samples]).astype(np.float32)
+    np.testing.assert_allclose(flatten_batch(space, stack(samples)), expected)
+    env = gym.wrappers.FlattenObservation(_ConstantEnv(space, samples[0]))
+    np.testing.assert_allclose(env.reset()[0], expected[0])
+
+
+class _ConstantEnv(gym.Env):
+    def __init__(self, space, obs):
+        self.observation_space, self.action_space, self._obs = space, spaces.Box(-1, 1, (1,)), obs
+
+    def reset(self, *, seed=None, options=None):
+        return self._obs, {}
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=1, max_size=30), st.data())
+def test_top_k_takes_the_largest_returns(returns, data):
+    k = data.draw(st.integers(1, len(returns)))
+    chosen = top_k_indices(np.array(returns), k)
+    assert len(chosen) == k and len(set(chosen)) == k and list(chosen) == sorted(chosen)
+    rest = np.delete(np.array(returns), chosen)
+    if len(rest):
+        assert min(np.array(returns)[chosen]) >= rest.max()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(2, 200), st.integers(1, 5), st.floats(1e-3, 1e3))
+def test_normalisation_statistics(n, dim, scale):
+    rng = np.random.default_rng(n)
+    observations = (rng.normal(size=(n, dim)) * scale).astype(np.float32)
+    mean, std = observation_statistics(observations)
+    np.testing.assert_allclose(mean, observations.mean(0), rtol=1e-4, atol=1e-4 * scale)
+    assert (std >= 1e-3).all() and std.dtype == np.float32
+
+
+def test_load_transitions_drops_last_observation_and_keeps_top_k(hopper_ids):
+    dataset = minari.load_dataset(hopper_ids[1])
+    episodes = list(dataset.iterate_episodes())
+    returns = np.array([ep.rewards.sum() for ep in episodes])
+    data = load_transitions(dataset, "demonstrations", top_k=3)
+    best = np.sort(np.argsort(-returns)[:3])
+    assert len(data) == sum(len(episodes[i]) for i in best)
+    np.testing.assert_allclose(np.sort(data.episode_returns), np.sort(returns[best]))
+    np.testing.assert_allclose(data.observations[0], episodes[best[0]].observations[0], rtol=1e-6)
+    assert data.observations.shape == (len(data), 11) and data.actions.shape == (len(data), 3)
+
+
+def test_n_demos_out_of_range_names_the_bounds(hopper_ids):
+    dataset = minari.load_dataset(hopper_ids[1])
+    with pytest.raises(ValueError, match=r"n_demos=99 is out of range.*1 <= n_demos <= 8"):
+        load_transitions(dataset, "demonstrations", top_k=99)
+
+
+def test_nan_rows_are_reported_with_the_dataset_and_count(minari_root):
+    from sb3_adr.datasets.rollout import collect_episodes
+    from sb3_adr.datasets.writer import write_dataset
+
+    episodes = collect_episodes("Hopper-v5", None, n_episodes=2, seed=0)
+    bad = episodes[0]
+    bad.observations[3][0] = np.nan
+    bad.actions[5][1] = np.inf
+    write_dataset("test/hopper/nan-v0", episodes, env_id="Hopper-v5", ref_min_score=0.0, ref_max_score=1.0, force=True)
+    with pytest.raises(ValueError, match=r"'test/hopper/nan-v0' has 1 row\(s\) with NaN or inf observations"):
+        load_transitions(minari.load_dataset("test/hopper/nan-v0"), "dataset")
+
+
+def test_unknown_dataset_fails_fast_and_says_how_to_get_it(minari_root):
+    import time
+
+    start = time.time()
+    with pytest.raises(DatasetNotFoundError, match=r"(?s)mujoco/hopper/nothing-v0.*minari download.*sb3-adr datasets"):
+        resolve_dataset("mujoco/hopper/nothing-v0", "dataset")
+    assert time.time() - start < 10
+
+
+def test_dataset_id_without_version_is_refused(minari_root):
+    with pytest.raises(ValueError, match="version suffix"):
+        resolve_dataset("mujoco/hopper/medium", "dataset")

@@ -1,0 +1,139 @@
+"""Density estimators: the log-density formula against known answers, the ADE term's direction, VQ details."""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_adr.density import (
+    VAE,
+    VQVAE,
+    adversarial_density_term,
+    chunked_log_density,
+    gaussian_log_prob,
+    importance_sampled_log_density,
+    make_density_estimator,
+)
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    x, mean, log_std = th.randn(5, 3), th.randn(5, 3), th.randn(5, 3) * 0.3
+    expected = th.distributions.Normal(mean, log_std.exp()).log_prob(x).sum(-1)
+    assert th.allclose(gaussian_log_prob(x, mean, log_std), expected, atol=1e-5)
+
+
+def _conjugate_case(sd: float, n: int = 7, dim: int = 2):
+    """z ~ N(0, I), a | z ~ N(z, sd^2 I)  =>  a ~ N(0, (1 + sd^2) I); posterior N(a / (1 + sd^2), sd^2 / (1 + sd^2))."""
+    th.manual_seed(0)
+    actions = th.randn(n, dim)
+    exact = gaussian_log_prob(actions, th.zeros_like(actions), 0.5 * math.log(1 + sd**2))
+    post_mean = actions / (1 + sd**2)
+    post_log_std = th.full_like(actions, 0.5 * math.log(sd**2 / (1 + sd**2)))
+    return actions, exact, post_mean, post_log_std
+
+
+def test_importance_sampling_is_exact_with_the_true_posterior():
+    sd = 0.5
+    actions, exact, post_mean, post_log_std = _conjugate_case(sd)
+    estimate = importance_sampled_log_density(lambda z: z, actions, post_mean, post_log_std, math.log(sd), 1)
+    assert th.allclose(estimate, exact, atol=1e-4)
+
+
+def test_importance_sampling_converges_with_many_samples_from_a_wrong_proposal():
+    sd = 0.5
+    actions, exact, post_mean, post_log_std = _conjugate_case(sd)
+    th.manual_seed(1)
+    estimate = importance_sampled_log_density(
+        lambda z: z, actions, post_mean * 0.8, post_log_std + 0.3, math.log(sd), n_samples=4000
+    )
+    assert th.allclose(estimate, exact, atol=0.05)
+    repeat = 2000  # many single-sample estimates of each action: their mean is biased low (Jensen)
+    single = importance_sampled_log_density(
+        lambda z: z, actions.repeat(repeat, 1), (post_mean * 0.8).repeat(repeat, 1),
+        (post_log_std + 0.3).repeat(repeat, 1), math.log(sd), 1
+    )
+    assert single.mean().item() < exact.mean().item() - 0.01
+
+
+@pytest.mark.parametrize("name", ["vae", "vqvae"])
+def test_estimators_give_finite_log_densities_and_learn(name):
+    th.manual_seed(0)
+    obs = th.randn(256, 4)
+    actions = th.tanh(obs[:, :2])
+    estimator = make_density_estimator(name, 4, 2, -np.ones(2), np.ones(2), hidden_dim=64)
+    optimizer = th.optim.Adam(estimator.parameters(), lr=1e-3)
+    first = estimator.elbo_loss(obs, actions).item()
+    for _ in range(300):
+        loss = estimator.elbo_loss(obs, actions)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert loss.item() < first
+    log_p = estimator.log_density(obs, actions, n_samples=3)
+    assert log_p.shape == (256,) and th.isfinite(log_p).all()
+    assert estimator.latent_dim == 4  # 2 * act_dim, as the public code
+
+
+def test_decoder_respects_asymmetric_action_bounds():
+    estimator = VAE(3, 2, np.array([0.0, -2.0]), np.array([1.0, 4.0]), hidden_dim=16)
+    decoded = estimator.decode(th.randn(100, 3), th.randn(100, estimator.latent_dim) * 10)
+    assert (decoded[:, 0] >= 0).all() and (decoded[:, 0] <= 1).all()
+    assert (decoded[:, 1] >= -2).all() and (decoded[:, 1] <= 4).all()
+
+
+def test_decoder_std_is_sqrt_beta_over_four():
+    estimator = VAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16, beta=0.5)
+    assert math.isclose(math.exp(estimator.decoder_log_std), math.sqrt(0.5 / 4))
+
+
+def test_ade_term_raises_expert_density_on_demos_and_lowers_it_on_dataset():
+    th.manual_seed(0)
+    obs = th.randn(128, 3)
+    expert_actions = th.full((128, 2), 0.5)
+    suboptimal_actions = -expert_actions
+    estimator = VAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=64)
+
+    def mean_log_density(actions):
+        th.manual_seed(123)
+        return chunked_log_density(estimator, obs, actions, n_samples=16).mean().item()
+
+    before = mean_log_density(expert_actions), mean_log_density(suboptimal_actions)
+    optimizer = th.optim.Adam(estimator.parameters(), lr=1e-3)
+    for _ in range(100):
+        ade = adversarial_density_term(estimator, obs, expert_actions, obs, suboptimal_actions)
+        optimizer.zero_grad()
+        ade.backward()
+        optimizer.step()
+    after = mean_log_density(expert_actions), mean_log_density(suboptimal_actions)
+    assert after[0] > before[0], "ADE must raise log P* on D*"
+    assert after[1] < before[1], "ADE must lower log P* on D^"
+
+
+def test_ade_term_has_no_nan_gradient_for_huge_log_densities(monkeypatch):
+    estimator = VAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16)
+    monkeypatch.setattr(estimator, "log_density", lambda o, a, n=1: (a.sum(-1) * 1e4).requires_grad_())
+    value = adversarial_density_term(estimator, th.zeros(4, 3), th.ones(4, 2), th.zeros(4, 3), -th.ones(4, 2))
+    assert th.isfinite(value)
+
+
+def test_vq_quantizes_to_codebook_rows_and_straight_through_reaches_the_encoder():
+    th.manual_seed(0)
+    for straight_through, encoder_gets_reconstruction_grad in [(True, True), (False, False)]:
+        estimator = VQVAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16, codebook_size=8,
+                          straight_through=straight_through)
+        encoded = th.rand(5, 16)
+        quantized, vq_loss = estimator.quantize(encoded)
+        rows = estimator.codebook.weight
+        assert all(any(th.allclose(q, r, atol=1e-6) for r in rows) for q in quantized.detach())
+        assert th.isfinite(vq_loss)
+        obs, actions = th.randn(16, 3), th.rand(16, 2)
+        mean, _, _ = estimator.posterior(obs, actions)
+        mean.sum().backward()  # only the heads' path, no VQ loss
+        grad = estimator.encoder[0].weight.grad
+        assert (grad is not None and grad.abs().sum() > 0) == encoder_gets_reconstruction_grad
+
+
+def test_unknown_estimator_is_refused():
+    with pytest.raises(ValueError, match="density_estimator"):
+        make_density_estimator("flow", 3, 2, -np.ones(2), np.ones(2))
