@@ -292,6 +292,13 @@ class ADR(BaseAlgorithm):
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        # ADR's own generator for batches and latent samples: a model's training depends only on its seed,
+        # not on what else used the global RNG in between.
+        self._generator = th.Generator(device=self.device)
+        if self.seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(self.seed)
         policy_kwargs = dict(self.policy_kwargs)
         policy_kwargs.setdefault("normalize_observations", self.normalize_observations)
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
@@ -346,15 +353,18 @@ class ADR(BaseAlgorithm):
         for step in range(1, self.density_steps + 1):
             expert_obs, expert_act = self._sample("expert", self.density_batch_size)
             sub_obs, sub_act = self._sample("suboptimal", self.density_batch_size)
-            expert_elbo = self._optimizer_step(expert_optimizer, self.expert_density.elbo_loss(expert_obs, expert_act))
+            generator = self._generator
+            expert_loss = self.expert_density.elbo_loss(expert_obs, expert_act, generator)
+            expert_elbo = self._optimizer_step(expert_optimizer, expert_loss)
             ade = th.zeros((), device=self.device)
             if self.ade_weight > 0:
                 expert_obs, expert_act = self._sample("expert", self.density_batch_size)
                 ade = adversarial_density_term(
-                    self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples
+                    self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples, generator
                 )
                 self._optimizer_step(expert_optimizer, self.ade_weight * ade)
-            sub_elbo = self._optimizer_step(suboptimal_optimizer, self.suboptimal_density.elbo_loss(sub_obs, sub_act))
+            sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
+            sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
             sums += th.stack([expert_elbo, ade.detach(), sub_elbo])
             if step % self.density_log_interval == 0 or step == self.density_steps:
                 n = (step - 1) % self.density_log_interval + 1
@@ -387,7 +397,7 @@ class ADR(BaseAlgorithm):
             low, high = self._n_suboptimal, self._n_suboptimal + self._n_expert
         else:
             low, high = 0, self._n_suboptimal + self._n_expert
-        index = th.randint(low, high, (batch_size,), device=self.device)
+        index = th.randint(low, high, (batch_size,), device=self.device, generator=self._generator)
         return self._observations[index], self._actions[index]
 
     @staticmethod
@@ -423,8 +433,9 @@ class ADR(BaseAlgorithm):
         """``W(s, a) = log P^(a|s) - log P*(a|s)`` for flat observations and actions (importance-sampled)."""
         obs = th.as_tensor(observations, dtype=th.float32, device=self.device)
         act = th.as_tensor(actions, dtype=th.float32, device=self.device)
-        log_suboptimal = chunked_log_density(self.suboptimal_density, obs, act, self.n_importance_samples)
-        log_expert = chunked_log_density(self.expert_density, obs, act, self.n_importance_samples)
+        samples, generator = self.n_importance_samples, self._generator
+        log_suboptimal = chunked_log_density(self.suboptimal_density, obs, act, samples, generator=generator)
+        log_expert = chunked_log_density(self.expert_density, obs, act, samples, generator=generator)
         return log_suboptimal - log_expert
 
     def _log_weight_statistics(self, weights: th.Tensor) -> None:
@@ -510,11 +521,13 @@ class ADR(BaseAlgorithm):
         self._update_learning_rate(optimizer)
         interval_start, interval_updates = time.time(), 0
         while self.num_timesteps < total_timesteps:
-            index = th.randint(low, high, (self.batch_size,), device=self.device)
+            index = th.randint(low, high, (self.batch_size,), device=self.device, generator=self._generator)
             obs, actions = self._observations[index], self._actions[index]
             predicted = self.policy(obs)
             if self.objective == "max_expert_density":
-                log_density = self.expert_density.log_density(obs, predicted, self.n_importance_samples)
+                log_density = self.expert_density.log_density(
+                    obs, predicted, self.n_importance_samples, self._generator
+                )
                 loss = max_expert_density_loss(log_density)
             else:
                 squared_errors = (predicted - actions).pow(2).sum(-1)
@@ -554,8 +567,9 @@ class ADR(BaseAlgorithm):
         self.logger.dump(step=self.num_timesteps)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's, plus plain functions allowed inside lists; the progress bar counts policy updates."""
         if isinstance(callback, list):
-            callback = CallbackList(callback)
+            callback = CallbackList([c if isinstance(c, BaseCallback) else ConvertCallback(c) for c in callback])
         if not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
         if progress_bar:

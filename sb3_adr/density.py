@@ -37,6 +37,7 @@ def importance_sampled_log_density(
     posterior_log_std: th.Tensor,
     decoder_log_std: float,
     n_samples: int = 1,
+    generator: th.Generator | None = None,
 ) -> th.Tensor:
     """``log p(a|s)`` by importance sampling with the posterior as proposal (paper Eq. 5, L = ``n_samples``).
 
@@ -49,9 +50,11 @@ def importance_sampled_log_density(
     :param posterior_log_std: ``(N, latent)`` log std of q(z|s,a)
     :param decoder_log_std: log of the decoder's fixed standard deviation
     :param n_samples: L, the number of importance samples
+    :param generator: random generator of the latent samples (the model's own, for reproducibility)
     :return: ``(N,)`` log-densities
     """
-    noise = th.randn((n_samples, *posterior_mean.shape), dtype=posterior_mean.dtype, device=posterior_mean.device)
+    shape = (n_samples, *posterior_mean.shape)
+    noise = th.randn(shape, dtype=posterior_mean.dtype, device=posterior_mean.device, generator=generator)
     latents = posterior_mean + th.exp(posterior_log_std) * noise
     log_likelihood = gaussian_log_prob(actions, decoder_mean(latents), decoder_log_std)
     log_prior = gaussian_log_prob(latents, th.zeros_like(latents), 0.0)
@@ -133,24 +136,29 @@ class VAE(nn.Module):
         out = th.tanh(self.decoder(th.cat([obs, latents], dim=-1)))
         return out * self.action_scale + self.action_bias
 
-    def elbo_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    def elbo_loss(
+        self, observations: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> th.Tensor:
         """Negative ELBO as the public code computes it: ``MSE(dec(s, z), a) + beta * KL(q || N(0, I))``
 
         plus the auxiliary (VQ) loss of the encoder.
         """
         obs = self.normalize(observations)
         mean, log_std, aux_loss = self.posterior(obs, actions)
-        latents = mean + th.exp(log_std) * th.randn_like(mean)
+        noise = th.randn(mean.shape, dtype=mean.dtype, device=mean.device, generator=generator)
+        latents = mean + th.exp(log_std) * noise
         reconstruction = F.mse_loss(self.decode(obs, latents), actions)
         kl = (-log_std + 0.5 * (th.exp(2.0 * log_std) + mean.pow(2)) - 0.5).mean()
         return reconstruction + self.beta * kl + aux_loss
 
-    def log_density(self, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1) -> th.Tensor:
+    def log_density(
+        self, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1, generator: th.Generator | None = None
+    ) -> th.Tensor:
         """Importance-sampled ``log p(a|s)`` for raw observations ``(N, obs_dim)`` and actions ``(N, act_dim)``."""
         obs = self.normalize(observations)
         mean, log_std, _ = self.posterior(obs, actions)
         return importance_sampled_log_density(
-            lambda z: self.decode(obs, z), actions, mean, log_std, self.decoder_log_std, n_samples
+            lambda z: self.decode(obs, z), actions, mean, log_std, self.decoder_log_std, n_samples, generator
         )
 
     def config(self) -> dict[str, Any]:
@@ -234,6 +242,7 @@ def adversarial_density_term(
     suboptimal_obs: th.Tensor,
     suboptimal_actions: th.Tensor,
     n_samples: int = 1,
+    generator: th.Generator | None = None,
 ) -> th.Tensor:
     """The ADE term (paper Eq. 6): ``E_D^[sigmoid(P*(a|s))] - E_D*[sigmoid(P*(a|s))]``.
 
@@ -242,7 +251,7 @@ def adversarial_density_term(
     """
 
     def squashed_density(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        log_p = estimator.log_density(obs, actions, n_samples)
+        log_p = estimator.log_density(obs, actions, n_samples, generator)
         return th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
 
     return (
@@ -253,7 +262,12 @@ def adversarial_density_term(
 
 @th.no_grad()
 def chunked_log_density(
-    estimator: VAE, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1, chunk_size: int = 65_536
+    estimator: VAE,
+    observations: th.Tensor,
+    actions: th.Tensor,
+    n_samples: int = 1,
+    chunk_size: int = 65_536,
+    generator: th.Generator | None = None,
 ) -> th.Tensor:
     """``log p(a|s)`` for a whole dataset, in chunks, without gradients."""
     was_training = estimator.training
@@ -261,6 +275,6 @@ def chunked_log_density(
     out = th.empty(len(actions), dtype=th.float32, device=actions.device)
     for start in range(0, len(actions), chunk_size):
         stop = start + chunk_size
-        out[start:stop] = estimator.log_density(observations[start:stop], actions[start:stop], n_samples)
+        out[start:stop] = estimator.log_density(observations[start:stop], actions[start:stop], n_samples, generator)
     estimator.train(was_training)
     return out

@@ -227,6 +227,9 @@ def read_data(archive: zipfile.ZipFile, name: str) -> dict[str, Any]:
 
 def read_parameters(path: str | Path | IO[bytes], device: th.device | str = "cpu") -> dict[str, Any]:
     """State dicts of every module in a model file, read with ``weights_only=True``."""
+    from stable_baselines3.common.utils import get_device
+
+    device = get_device(device)
     archive = _open_archive(path)
     with archive:
         name = str(path)
@@ -239,7 +242,9 @@ def read_parameters(path: str | Path | IO[bytes], device: th.device | str = "cpu
             except KeyError as error:
                 raise ModelFileError(f"{name} is not a complete ADR model file: {module}.pth is missing.") from error
             except Exception as error:  # truncated member, or a pickle that weights_only refuses
-                raise ModelFileError(f"{name}: cannot read {module}.pth safely ({type(error).__name__}).") from error
+                raise ModelFileError(
+                    f"{name}: cannot read {module}.pth safely ({type(error).__name__}: {str(error)[:300]})."
+                ) from error
     return params
 
 
@@ -252,8 +257,7 @@ def load_model(
     archive = _open_archive(path)
     with archive:
         data = read_data(archive, str(path))
-    torch_device = get_device(device)
-    params = read_parameters(path, device=torch_device)
+    params = read_parameters(path, device=get_device(device))
     try:
         spaces = {key: deserialize_space(value) for key, value in data["spaces"].items()}
         hyperparameters = dict(data["hyperparameters"])

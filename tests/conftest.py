@@ -14,6 +14,11 @@ import pytest
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import torch as th
+
+# Tiny models on 2 shared cores: one thread avoids OpenMP oversubscription (6x slower when cores are busy).
+th.set_num_threads(1)
+
 HOPPER_REF = (-20.0, 3234.0)
 
 
@@ -83,8 +88,9 @@ def target_reach_ids(minari_root):
     if not dataset_exists("test/reach/mixed-v0"):
         expert = collect_episodes(TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=10, seed=0)
         noise = collect_episodes(TARGET_REACH_ID, None, n_episodes=40, seed=1)
-        write_dataset("test/reach/mixed-v0", expert + noise, env_id=TARGET_REACH_ID, ref_min_score=ref[0],
-                      ref_max_score=ref[1])
+        write_dataset(
+            "test/reach/mixed-v0", expert + noise, env_id=TARGET_REACH_ID, ref_min_score=ref[0], ref_max_score=ref[1]
+        )
     _make("test/reach/expert-v0", TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=20, seed=2, ref=ref)
     return "test/reach/mixed-v0", "test/reach/expert-v0"
 

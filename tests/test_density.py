@@ -50,8 +50,12 @@ def test_importance_sampling_converges_with_many_samples_from_a_wrong_proposal()
     assert th.allclose(estimate, exact, atol=0.05)
     repeat = 2000  # many single-sample estimates of each action: their mean is biased low (Jensen)
     single = importance_sampled_log_density(
-        lambda z: z, actions.repeat(repeat, 1), (post_mean * 0.8).repeat(repeat, 1),
-        (post_log_std + 0.3).repeat(repeat, 1), math.log(sd), 1
+        lambda z: z,
+        actions.repeat(repeat, 1),
+        (post_mean * 0.8).repeat(repeat, 1),
+        (post_log_std + 0.3).repeat(repeat, 1),
+        math.log(sd),
+        1,
     )
     assert single.mean().item() < exact.mean().item() - 0.01
 
@@ -112,7 +116,7 @@ def test_ade_term_raises_expert_density_on_demos_and_lowers_it_on_dataset():
 
 def test_ade_term_has_no_nan_gradient_for_huge_log_densities(monkeypatch):
     estimator = VAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16)
-    monkeypatch.setattr(estimator, "log_density", lambda o, a, n=1: (a.sum(-1) * 1e4).requires_grad_())
+    monkeypatch.setattr(estimator, "log_density", lambda o, a, n=1, g=None: (a.sum(-1) * 1e4).requires_grad_())
     value = adversarial_density_term(estimator, th.zeros(4, 3), th.ones(4, 2), th.zeros(4, 3), -th.ones(4, 2))
     assert th.isfinite(value)
 
@@ -120,8 +124,9 @@ def test_ade_term_has_no_nan_gradient_for_huge_log_densities(monkeypatch):
 def test_vq_quantizes_to_codebook_rows_and_straight_through_reaches_the_encoder():
     th.manual_seed(0)
     for straight_through, encoder_gets_reconstruction_grad in [(True, True), (False, False)]:
-        estimator = VQVAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16, codebook_size=8,
-                          straight_through=straight_through)
+        estimator = VQVAE(
+            3, 2, -np.ones(2), np.ones(2), hidden_dim=16, codebook_size=8, straight_through=straight_through
+        )
         encoded = th.rand(5, 16)
         quantized, vq_loss = estimator.quantize(encoded)
         rows = estimator.codebook.weight

@@ -1,0 +1,232 @@
+"""ADR as an SB3 algorithm: construction, learning, predict, save/load, callbacks, logging, determinism."""
+
+import json
+import time
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import (
+    CallbackList,
+    CheckpointCallback,
+    EvalCallback,
+    StopTrainingOnNoModelImprovement,
+)
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+
+from sb3_adr import ADR
+from tests.conftest import SMALL
+
+
+def make(hopper_ids, **kwargs):
+    dataset, demos = hopper_ids
+    options = {**SMALL, "n_demos": 3, **kwargs}
+    return ADR("MlpPolicy", options.pop("env", "Hopper-v5"), dataset=dataset, demonstrations=demos, **options)
+
+
+def test_learn_counts_policy_updates_and_exposes_the_phases(small_model):
+    model = small_model
+    assert model.num_timesteps == 20 and model._n_updates == 20
+    assert model.density_trained
+    assert isinstance(model.expert_density, th.nn.Module) and isinstance(model.suboptimal_density, th.nn.Module)
+    n_data = model._n_suboptimal + model._n_expert
+    assert model.density_weights.shape == (n_data,) and th.isfinite(model.density_weights).all()
+
+
+def test_env_is_recovered_from_the_dataset(hopper_ids):
+    dataset, demos = hopper_ids
+    model = ADR("MlpPolicy", dataset=dataset, demonstrations=demos, n_demos=2, **SMALL)
+    assert model.get_env() is not None and model.observation_space.shape == (11,)
+
+
+def test_predict_single_and_batched_with_sb3_semantics(small_model):
+    obs = np.zeros(11, dtype=np.float32)
+    action, state = small_model.predict(obs, deterministic=True)
+    assert action.shape == (3,) and state is None
+    actions, _ = small_model.predict(np.zeros((5, 11)), deterministic=True)
+    assert actions.shape == (5, 3)
+    assert np.all(actions >= -1) and np.all(actions <= 1)
+    np.testing.assert_allclose(actions[0], action, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(10), np.zeros((2, 12)), np.zeros((2, 3, 11))])
+def test_predict_refuses_wrong_shapes(small_model, bad):
+    with pytest.raises(ValueError, match=r"expected \(11,\)"):
+        small_model.predict(bad)
+
+
+def test_predict_refuses_non_numeric_observations(small_model):
+    with pytest.raises(TypeError, match="numeric"):
+        small_model.predict(np.array(["a"] * 11))
+
+
+def test_evaluate_policy_works(small_model):
+    mean, std = evaluate_policy(small_model, gym.make("Hopper-v5"), n_eval_episodes=2)
+    assert np.isfinite(mean) and np.isfinite(std)
+
+
+def test_save_load_roundtrip_without_env_and_continue_learning(small_model, tmp_path):
+    small_model.save(tmp_path / "adr_hopper")
+    assert (tmp_path / "adr_hopper.zip").exists()
+    loaded = ADR.load(tmp_path / "adr_hopper", device="cpu")
+    assert loaded.get_env() is None
+    obs = np.random.default_rng(0).normal(size=(4, 11))
+    np.testing.assert_allclose(loaded.predict(obs)[0], small_model.predict(obs)[0], rtol=1e-5, atol=1e-6)
+    for key in ("obs_mean", "obs_std"):
+        assert th.equal(loaded.policy.state_dict()[key], small_model.policy.state_dict()[key])
+    for name in ("expert_density", "suboptimal_density"):
+        for a, b in zip(getattr(loaded, name).state_dict().values(), getattr(small_model, name).state_dict().values()):
+            assert th.equal(a, b)
+    assert loaded.num_timesteps == 20 and loaded.density_trained and loaded.objective == small_model.objective
+    loaded.learn(10, reset_num_timesteps=False, log_interval=5)  # data re-read from the dataset ids
+    assert loaded.num_timesteps == 30
+
+
+def test_load_with_env_checks_spaces(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    assert ADR.load(tmp_path / "m.zip", env=gym.make("Hopper-v5")).get_env() is not None
+    with pytest.raises(ValueError, match="observation space"):
+        ADR.load(tmp_path / "m.zip", env=gym.make("HalfCheetah-v5"))
+
+
+def test_saved_data_is_plain_json(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as archive:
+        data = json.loads(archive.read("data"))
+        names = set(archive.namelist())
+    assert data["format"] == "sb3-adr-model/1"
+    assert ":serialized:" not in json.dumps(data)
+    assert {"policy.pth", "policy.optimizer.pth", "expert_density.pth", "suboptimal_density.pth"} <= names
+
+
+def test_get_and_set_parameters(small_model, hopper_ids, tmp_path):
+    other = make(hopper_ids, seed=1, _init_setup_model=True)
+    obs = np.zeros((2, 11))
+    assert not np.allclose(other.predict(obs)[0], small_model.predict(obs)[0])
+    other.set_parameters(small_model.get_parameters())
+    np.testing.assert_allclose(other.predict(obs)[0], small_model.predict(obs)[0], rtol=1e-5, atol=1e-6)
+    small_model.save(tmp_path / "m.zip")
+    third = make(hopper_ids, seed=2)
+    third.set_parameters(str(tmp_path / "m.zip"))
+    np.testing.assert_allclose(third.predict(obs)[0], small_model.predict(obs)[0], rtol=1e-5, atol=1e-6)
+
+
+def test_same_seed_same_data_gives_identical_policy(hopper_ids):
+    first, second = make(hopper_ids, seed=3), make(hopper_ids, seed=3)
+    first.learn(15)
+    second.learn(15)
+    for a, b in zip(first.policy.state_dict().values(), second.policy.state_dict().values()):
+        assert th.equal(a, b)
+    third = make(hopper_ids, seed=4)
+    third.learn(15)
+    assert not th.equal(third.policy.mlp[0].weight, first.policy.mlp[0].weight)
+
+
+def test_callbacks_eval_checkpoint_stop_and_function(hopper_ids, tmp_path):
+    model = make(hopper_ids)
+    stop = StopTrainingOnNoModelImprovement(max_no_improvement_evals=1, min_evals=1)
+    eval_callback = EvalCallback(
+        gym.make("Hopper-v5"),
+        eval_freq=10,
+        n_eval_episodes=1,
+        callback_after_eval=stop,
+        log_path=str(tmp_path / "eval"),
+    )
+    checkpoint = CheckpointCallback(save_freq=10, save_path=str(tmp_path / "ckpt"))
+    calls = []
+
+    def on_step(local_vars, global_vars):
+        calls.append(local_vars["self"].num_timesteps)
+        return True
+
+    model.learn(200, callback=[CallbackList([eval_callback, checkpoint]), on_step], progress_bar=True)
+    assert eval_callback.n_calls >= 10 and len(eval_callback.evaluations_results) >= 1
+    assert model.num_timesteps < 200, "StopTrainingOnNoModelImprovement must be able to stop training"
+    assert calls == list(range(1, model.num_timesteps + 1))
+    saved = sorted((tmp_path / "ckpt").glob("*.zip"))
+    assert saved and ADR.load(saved[0]).num_timesteps == 10
+
+
+def test_function_callback_returning_false_stops(small_model):
+    small_model.learn(100, callback=lambda _locals, _globals: _locals["self"].num_timesteps < 7)
+    assert small_model.num_timesteps == 7
+
+
+def test_logger_outputs_csv_and_tensorboard(hopper_ids, tmp_path):
+    model = make(hopper_ids, tensorboard_log=str(tmp_path / "tb"))
+    model.learn(20, log_interval=10)
+    assert list((tmp_path / "tb").rglob("events.out.tfevents*"))
+    model = make(hopper_ids)
+    model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    model.learn(20, log_interval=10)
+    header = (tmp_path / "csv" / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"train/policy_loss", "train/weight_mean", "train/negative_weight_fraction"} <= set(header)
+    assert "density/expert_elbo_loss" in header and "density/suboptimal_elbo_loss" in header
+
+
+def test_density_from_reuses_estimators(small_model, hopper_ids, tmp_path):
+    small_model.save_density(tmp_path / "density.pt")
+    start = time.time()
+    reused = make(hopper_ids, density_steps=10**9, density_from=str(tmp_path / "density.pt"))
+    reused.learn(5)
+    assert time.time() - start < 30, "density_from must skip pretraining"
+    for name in ("expert_density", "suboptimal_density"):
+        for a, b in zip(getattr(reused, name).state_dict().values(), getattr(small_model, name).state_dict().values()):
+            assert th.equal(a, b)
+    with pytest.raises(ValueError, match="does not match"):
+        make(hopper_ids, density_from=str(tmp_path / "density.pt"), density_kwargs={"hidden_dim": 16})
+
+
+def test_density_weight_is_log_suboptimal_minus_log_expert(small_model, monkeypatch):
+    monkeypatch.setattr(small_model.suboptimal_density, "log_density", lambda o, a, n=1, g=None: 2.0 * a.sum(-1))
+    monkeypatch.setattr(small_model.expert_density, "log_density", lambda o, a, n=1, g=None: a.sum(-1) + 1.0)
+    actions = th.tensor([[0.1, 0.2, 0.3], [-1.0, 0.0, 0.5]])
+    expected = actions.sum(-1) - 1.0
+    assert th.allclose(small_model.density_weight(th.zeros(2, 11), actions), expected)
+
+
+@pytest.mark.parametrize("objective", ["weighted", "density_ratio", "unweighted", "max_expert_density"])
+def test_every_objective_trains(hopper_ids, objective):
+    model = make(hopper_ids, objective=objective)
+    model.learn(10)
+    assert model.num_timesteps == 10
+    assert model.density_trained is (objective != "unweighted")
+
+
+def test_bc_on_demonstrations_only(hopper_ids):
+    model = make(hopper_ids, objective="unweighted", policy_data="demonstrations")
+    model.learn(10)
+    assert model.num_timesteps == 10
+
+
+def test_keyboard_interrupt_leaves_a_model_that_predicts_and_saves(small_model, tmp_path):
+    def interrupt(_locals, _globals):
+        if _locals["self"].num_timesteps == 25:
+            raise KeyboardInterrupt
+        return True  # SB3 semantics: a function callback returning None/False stops training
+
+    with pytest.raises(KeyboardInterrupt):
+        small_model.learn(100, callback=interrupt, reset_num_timesteps=False)
+    assert small_model.num_timesteps == 25
+    assert np.isfinite(small_model.predict(np.zeros(11))[0]).all()
+    small_model.save(tmp_path / "after_interrupt")
+    assert ADR.load(tmp_path / "after_interrupt").num_timesteps == 25
+
+
+def test_non_finite_weights_stop_training_with_the_phase_named(small_model):
+    small_model.density_weights = None
+    small_model.suboptimal_density.log_density = lambda o, a, n=1, g=None: th.full((len(a),), float("nan"))
+    with pytest.raises(FloatingPointError, match="phase 2"):
+        small_model.learn(5)
+
+
+def test_non_finite_policy_loss_stops_training_with_the_step(hopper_ids):
+    model = make(hopper_ids, objective="unweighted")
+    model.learn(1)
+    with th.no_grad():
+        model.policy.mlp[0].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match=r"policy training at step 10"):
+        model.learn(10, log_interval=10)
