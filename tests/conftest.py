@@ -61,7 +61,7 @@ def hopper_ids(minari_root):
 
 @pytest.fixture(scope="session")
 def halfcheetah_id(minari_root):
-    _make("test/halfcheetah/random-v0", "HalfCheetah-v5", None, n_transitions=300, seed=0)
+    _make("test/halfcheetah/random-v0", "HalfCheetah-v5", None, n_episodes=1, seed=0)
     return "test/halfcheetah/random-v0"
 
 

@@ -1,0 +1,63 @@
+"""Nested Dict observations (FrankaKitchen-v1) and Adroit (AdroitHandDoor-v1): the whole pipeline."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_adr import ADR
+from sb3_adr.data import flatten_batch
+from sb3_adr.envs import make_env
+from sb3_adr.evaluation import success_rate
+from tests.conftest import SMALL
+
+
+@pytest.fixture(scope="module")
+def kitchen_model(kitchen_id):
+    model = ADR("MlpPolicy", "FrankaKitchen-v1", dataset=kitchen_id, demonstrations=kitchen_id, n_demos=1, **SMALL)
+    model.learn(20)
+    return model
+
+
+def test_kitchen_dict_observations_are_flattened_the_gymnasium_way(kitchen_model):
+    env = make_env("FrankaKitchen-v1")
+    obs, _ = env.reset(seed=0)
+    assert isinstance(obs["achieved_goal"], dict), "FrankaKitchen observations are nested Dicts"
+    flat = gym.spaces.flatten(env.observation_space, obs)
+    assert kitchen_model.observation_space.shape == flat.shape
+    action_from_dict, _ = kitchen_model.predict(obs, deterministic=True)
+    action_from_flat, _ = kitchen_model.predict(flat, deterministic=True)
+    np.testing.assert_allclose(action_from_dict, action_from_flat, rtol=1e-5, atol=1e-6)
+    assert action_from_dict.shape == env.action_space.shape
+
+
+def test_kitchen_batched_dict_predict(kitchen_model):
+    env = make_env("FrankaKitchen-v1")
+    first, _ = env.reset(seed=0)
+    second, *_ = env.step(env.action_space.sample())
+
+    def stack(a, b):
+        return {k: stack(a[k], b[k]) for k in a} if isinstance(a, dict) else np.stack([a, b])
+
+    actions, _ = kitchen_model.predict(stack(first, second), deterministic=True)
+    assert actions.shape == (2, *env.action_space.shape)
+    np.testing.assert_allclose(actions[0], kitchen_model.predict(first)[0], rtol=1e-5, atol=1e-6)
+    flat = flatten_batch(env.observation_space, stack(first, second))
+    np.testing.assert_allclose(actions, kitchen_model.predict(flat)[0], rtol=1e-5, atol=1e-6)
+
+
+def test_kitchen_evaluates_on_a_flattened_env_and_survives_save_load(kitchen_model, tmp_path):
+    env = gym.wrappers.FlattenObservation(make_env("FrankaKitchen-v1", max_episode_steps=20))
+    reward, _ = evaluate_policy(kitchen_model, env, n_eval_episodes=1)
+    assert np.isfinite(reward)
+    kitchen_model.save(tmp_path / "kitchen")
+    loaded = ADR.load(tmp_path / "kitchen")
+    obs, _ = make_env("FrankaKitchen-v1").reset(seed=1)
+    np.testing.assert_allclose(loaded.predict(obs)[0], kitchen_model.predict(obs)[0], rtol=1e-5, atol=1e-6)
+
+
+def test_adroit_door_trains_and_reports_success_rate(door_id):
+    model = ADR("MlpPolicy", "AdroitHandDoor-v1", dataset=door_id, demonstrations=door_id, n_demos=1, **SMALL)
+    model.learn(20)
+    rate = success_rate(model, make_env("AdroitHandDoor-v1", max_episode_steps=10), n_eval_episodes=2)
+    assert 0.0 <= rate <= 1.0
