@@ -1,10 +1,10 @@
 """ADR: Adversarial Density Weighted Regression as a Stable-Baselines3 algorithm.
 
 Read top to bottom: the constructor resolves the data (D^ = ``dataset``, D* = the top ``n_demos`` episodes of
-``demonstrations``, D = D^ u D*); :meth:`ADR.pretrain_density` trains the two density estimators (phase 1);
-:meth:`ADR.compute_density_weights` evaluates ``W = log P^(a|s) - log P*(a|s)`` once for all of D (phase 2);
-:meth:`ADR.learn` runs density-weighted regression, one callback step per policy update (phase 3).
-Models are saved without pickle (see :mod:`sb3_adr.serialization`).
+``demonstrations``, D = D^ u D*); ``ADR.pretrain_density`` trains the two density estimators (phase 1);
+``ADR.compute_density_weights`` evaluates ``W = log P^(a|s) - log P*(a|s)`` once for all of D (phase 2);
+``ADR.learn`` runs density-weighted regression, one callback step per policy update (phase 3).
+Models are saved without pickle (see ``sb3_adr.serialization``).
 """
 
 from __future__ import annotations
@@ -77,12 +77,12 @@ class ADR(BaseAlgorithm):
     """Adversarial Density Weighted Regression (Zhang et al.): offline imitation from a few demonstrations
     plus a dataset of unknown quality. No rewards are used for training.
 
-    :param policy: the policy model (``"MlpPolicy"`` or :class:`~sb3_adr.policies.ADRPolicy`)
+    :param policy: the policy model (``"MlpPolicy"`` or ``sb3_adr.policies.ADRPolicy``)
     :param env: a Gymnasium env, an env id, or ``None`` (recovered from the dataset's metadata). It gives the
         spaces and is what callbacks evaluate on; ``learn`` never steps it. Dict observations are flattened
         (``gymnasium.wrappers.FlattenObservation``).
     :param dataset: D^, the data of unknown quality: a Minari id or a ``MinariDataset``. ``None`` with a known
-        env id uses :data:`sb3_adr.data.DEFAULT_DATASETS`.
+        env id uses ``sb3_adr.data.DEFAULT_DATASETS``.
     :param demonstrations: the expert data, a Minari id or a ``MinariDataset``; D* is its top ``n_demos``
         episodes by return
     :param n_demos: number of demonstration episodes (paper: 5 for Gym-MuJoCo, 1 for Adroit / Kitchen)
@@ -100,10 +100,10 @@ class ADR(BaseAlgorithm):
     :param ade_weight: lambda, the weight of the ADE term in the expert estimator's loss (1.0; 0 = "without ADE")
     :param n_importance_samples: L, importance samples of the log-density (1)
     :param normalize_observations: normalise observations with D's statistics (kept inside the saved policy)
-    :param density_from: path of estimators saved by :meth:`save_density`, reused instead of pretraining
+    :param density_from: path of estimators saved by ``save_density``, reused instead of pretraining
     :param weight_temperature: tau of ``"density_ratio"``
     :param max_weight: cap of ``"density_ratio"``'s weights before normalisation
-    :param policy_data: ``"all"`` (D = D^ u D*, the paper) or ``"demonstrations"`` (D* only: BC on D*)
+    :param policy_data: ``"all"`` (``D = D^ u D*``, the paper) or ``"demonstrations"`` (``D*`` only: BC on ``D*``)
     :param density_log_interval: estimator steps between log lines during pretraining
     :param download: download dataset ids that are not local with Minari's mechanism
     :param policy_kwargs: extra policy arguments (``net_arch``, ``activation_fn``)
@@ -630,7 +630,7 @@ class ADR(BaseAlgorithm):
         force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfADR:
-        """Load a model saved by :meth:`save`; no code from the file is executed (no unpickling).
+        """Load a model saved by ``save``; no code from the file is executed (no unpickling).
 
         :param path: the zip file (``.zip`` is added when missing)
         :param env: env to attach (optional: not needed to predict)
@@ -640,7 +640,7 @@ class ADR(BaseAlgorithm):
         return serialization.load_model(cls, path, env=env, device=device, overrides=kwargs)
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto"):
-        """Load parameters from a dict (``get_parameters``) or from a file saved by :meth:`save`."""
+        """Load parameters from a dict (``get_parameters``) or from a file saved by ``save``."""
         if not isinstance(load_path_or_dict, dict):
             load_path_or_dict = serialization.read_parameters(load_path_or_dict, device=device)
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
@@ -653,7 +653,7 @@ class ADR(BaseAlgorithm):
         serialization.save_density(self, path)
 
     def load_density(self, path: str | Path) -> None:
-        """Load estimators saved by :meth:`save_density` (their configuration must match this model)."""
+        """Load estimators saved by ``save_density`` (their configuration must match this model)."""
         serialization.load_density(self, path)
         self.density_trained = True
         self.density_weights = None

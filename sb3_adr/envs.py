@@ -2,42 +2,56 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 
 _ROBOTICS_REGISTERED = False
+# Env id prefixes that live in gymnasium-robotics and need ``gym.register_envs(gymnasium_robotics)``.
+_ROBOTICS_PREFIXES = ("FrankaKitchen", "AdroitHand", "PointMaze", "AntMaze", "Fetch", "HandManipulate")
 
 
-def register_robotics_envs() -> None:
-    """Register gymnasium-robotics envs (Adroit, FrankaKitchen) once; a no-op without the package."""
+def register_robotics_envs(env_id: str | None = None) -> None:
+    """Register the gymnasium-robotics envs (Adroit, Kitchen, ...) once.
+
+    :param env_id: if given, only register when this id needs gymnasium-robotics (a cheap no-op otherwise)
+    """
     global _ROBOTICS_REGISTERED
-    if _ROBOTICS_REGISTERED:
+    if _ROBOTICS_REGISTERED or (env_id is not None and not env_id.startswith(_ROBOTICS_PREFIXES)):
         return
-    try:
-        import gymnasium_robotics
-    except ImportError:  # pragma: no cover - it is a dependency
-        return
+    import gymnasium_robotics
+
     gym.register_envs(gymnasium_robotics)
     _ROBOTICS_REGISTERED = True
 
 
-def make_env(env_id: str, **kwargs) -> gym.Env:
-    """``gym.make(env_id)`` that also knows the gymnasium-robotics envs; errors name the id."""
-    if env_id.startswith(("Adroit", "FrankaKitchen")) or env_id not in gym.registry:
-        register_robotics_envs()
-    if env_id not in gym.registry:
+def make_env(env: str | gym.Env, **kwargs: Any) -> gym.Env:
+    """Return ``env`` itself, or ``gym.make(env, **kwargs)`` for an id (registering gymnasium-robotics if needed).
+
+    :param env: a Gymnasium env or an env id such as ``"Hopper-v5"``
+    :param kwargs: keyword arguments for ``gym.make`` (only used with an id)
+    :return: the env
+    """
+    if isinstance(env, gym.Env):
+        return env
+    if not isinstance(env, str):
+        raise TypeError(f"env must be a gymnasium.Env or an env id string, got {type(env).__name__}")
+    register_robotics_envs(env)
+    try:
+        return gym.make(env, **kwargs)
+    except gym.error.Error as error:
         raise ValueError(
-            f"Unknown env id {env_id!r}. Check the spelling and version (e.g. 'Hopper-v5', 'AdroitHandDoor-v1', "
-            "'FrankaKitchen-v1')."
-        )
-    return gym.make(env_id, **kwargs)
+            f"Cannot make the environment {env!r}: {error}. Check the id (e.g. 'Hopper-v5', 'AdroitHandDoor-v1', "
+            "'FrankaKitchen-v1') and that mujoco / gymnasium-robotics are installed."
+        ) from error
 
 
 class TargetReachEnv(gym.Env):
     """A small synthetic task with a known expert, for tests and sanity checks.
 
     A point at ``position`` moves by ``step_size * action`` towards a fixed random ``target``; the reward is
-    minus the distance to the target. The expert (:meth:`expert_action`) heads straight for the target at full
+    minus the distance to the target. The expert (``expert_action``) heads straight for the target at full
     speed. Observation ``[position, target]`` in ``[-1, 1]^4``, action in ``[-1, 1]^2``, 50 steps.
     """
 

@@ -1,7 +1,7 @@
 """Policy objectives of density-weighted regression (paper Eq. 9 and 11, plus a sign-consistent variant).
 
 Every objective maps a batch of squared regression errors ``||pi(s_i) - a_i||^2`` and the batch's
-per-sample coefficients to a scalar loss. The coefficients come from :func:`sample_coefficients`, computed
+per-sample coefficients to a scalar loss. The coefficients come from ``sample_coefficients``, computed
 once for all of D from the density weight ``W = log P^(a|s) - log P*(a|s)`` (the estimators are frozen).
 
 Sign analysis (docs/algorithm.md): taken literally, ``"weighted"`` descends on samples with ``W > 0`` (those
@@ -72,7 +72,7 @@ def sample_coefficients(
 ) -> th.Tensor:
     """Per-sample coefficients the objective's loss multiplies the squared errors by.
 
-    :param objective: one of :data:`OBJECTIVES`
+    :param objective: one of ``OBJECTIVES``
     :param density_weight: ``W`` for every sample of D (``None`` for ``"unweighted"``)
     :param n_samples: size of D
     :param temperature: ``tau`` of ``"density_ratio"``

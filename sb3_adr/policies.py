@@ -33,7 +33,7 @@ class ADRPolicy(BasePolicy):
     :param action_space: bounded Box action space
     :param lr_schedule: learning-rate schedule (for the optimizer)
     :param net_arch: hidden layer sizes (public code: [256, 256])
-    :param activation_fn: activation class, or its name in :data:`ACTIVATIONS`
+    :param activation_fn: activation class, or its name in ``ACTIVATIONS``
     :param normalize_observations: normalise observations with D's statistics
     :param optimizer_class: optimizer (Adam)
     :param optimizer_kwargs: extra optimizer arguments

@@ -315,7 +315,7 @@ def save_density(model: ADR, path: str | Path) -> None:
 
 
 def load_density(model: ADR, path: str | Path) -> None:
-    """Load estimators saved by :func:`save_density` into ``model``; their configuration must match."""
+    """Load estimators saved by ``save_density`` into ``model``; their configuration must match."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"density_from={str(path)!r}: no such file. Save one with model.save_density(path).")

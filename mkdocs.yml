@@ -1,0 +1,37 @@
+site_name: sb3-adr
+site_description: "Adversarial Density Weighted Regression (ADR) as a Stable-Baselines3 algorithm"
+docs_dir: docs
+theme:
+  name: readthedocs
+markdown_extensions:
+  - toc:
+      permalink: true
+  - admonition
+  - tables
+  - fenced_code
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            heading_level: 3
+            show_root_full_path: true
+            show_signature_annotations: true
+            separate_signature: true
+            members_order: source
+            merge_init_into_class: true
+            show_if_no_docstring: false
+            filters: ["!^_"]
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Algorithm: algorithm.md
+  - Data: datasets.md
+  - Reliability: reliability.md
+  - API reference: api.md

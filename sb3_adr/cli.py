@@ -1,0 +1,295 @@
+"""The ``sb3-adr`` console script: behaviour policies and local Minari datasets.
+
+Examples::
+
+    sb3-adr behavior train Walker2d-v5 --steps 1000000 --checkpoint-every 20000 --out runs/behavior/Walker2d-v5
+    sb3-adr behavior export-actor runs/behavior/Hopper-v5/sac_520000.zip --out hopper_expert_actor.pt
+    sb3-adr datasets make Hopper-v5 --from runs/behavior/Hopper-v5 --size 1000000
+    sb3-adr datasets embedded
+    sb3-adr datasets synthetic AdroitHandDoor-v1
+    sb3-adr datasets list
+    sb3-adr datasets info local/hopper/medium-v0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction strictly between 0 and 1, got {text}")
+    return value
+
+
+def _set_threads(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# behavior
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _cmd_behavior_train(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.behavior import train_behavior
+
+    _set_threads(args.threads)
+    records = train_behavior(
+        args.env_id,
+        args.steps,
+        args.out,
+        checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+        eval_episodes=args.eval_episodes,
+        progress=not args.no_progress,
+    )
+    if records:
+        best = max(records, key=lambda record: record["mean_return"])
+        print(
+            f"{args.out}: {len(records)} checkpoints, last {records[-1]['steps']} steps "
+            f"(return {records[-1]['mean_return']:.1f}), best {best['steps']} steps (return {best['mean_return']:.1f})"
+        )
+    return 0
+
+
+def _cmd_behavior_export_actor(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.behavior import export_actor
+
+    command = f"sb3-adr behavior export-actor {args.zip} --out {args.out}"
+    info = export_actor(args.zip, args.out, note={"command": command})
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def _add_behavior(subparsers: argparse._SubParsersAction) -> None:
+    behavior = subparsers.add_parser("behavior", help="train and export SB3 SAC behaviour policies")
+    commands = behavior.add_subparsers(dest="behavior_command", metavar="COMMAND", required=True)
+
+    train = commands.add_parser(
+        "train",
+        help="train (or resume) SB3 SAC with default hyperparameters, checkpointing into --out",
+        description="Train SB3 SAC (default hyperparameters) on ENV_ID. Every --checkpoint-every steps: save "
+        "sac_<steps>.zip, evaluate (deterministic) into checkpoints.jsonl, write the new replay rows as "
+        "replay_<start>_<end>.npz. Run the same command again to resume a killed run.",
+    )
+    train.add_argument("env_id", metavar="ENV_ID", help="Gymnasium env id, e.g. Walker2d-v5")
+    train.add_argument("--steps", type=_positive_int, required=True, help="total environment steps")
+    train.add_argument("--out", required=True, help="run folder (resumed if it already holds a run)")
+    train.add_argument("--checkpoint-every", type=_positive_int, default=20_000, help="steps between checkpoints")
+    train.add_argument("--seed", type=int, default=0, help="seed of SAC and the environment")
+    train.add_argument("--eval-episodes", type=_positive_int, default=10, help="evaluation episodes per checkpoint")
+    train.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.set_defaults(func=_cmd_behavior_train)
+
+    export = commands.add_parser(
+        "export-actor",
+        help="save the actor of a SAC zip as plain tensors (+ a JSON note)",
+        description="Extract the actor network (latent_pi, mu, log_std) of an SB3 SAC zip into a torch file "
+        "loadable with weights_only=True, and write a JSON note next to it.",
+    )
+    export.add_argument("zip", metavar="ZIP", help="path of a sac_<steps>.zip")
+    export.add_argument("--out", required=True, help="output .pt file")
+    export.set_defaults(func=_cmd_behavior_export_actor)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# datasets
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _cmd_datasets_make(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.make import DATASET_KINDS, make_datasets
+
+    _set_threads(args.threads)
+    only = None
+    if args.only:
+        only = [kind.strip() for kind in args.only.split(",") if kind.strip()]
+        unknown = sorted(set(only) - set(DATASET_KINDS))
+        if unknown:
+            raise SystemExit(f"--only: unknown dataset kind(s) {unknown}; choose from {', '.join(DATASET_KINDS)}")
+    ids = make_datasets(
+        args.env_id,
+        args.from_dir,
+        size=args.size,
+        prefix=args.prefix,
+        medium_fraction=args.medium_fraction,
+        force=args.force,
+        seed=args.seed,
+        ref_episodes=args.ref_episodes,
+        only=only,
+        progress=not args.no_progress,
+    )
+    for kind, dataset_id in ids.items():
+        print(f"{kind}: {dataset_id}")
+    return 0
+
+
+def _cmd_datasets_embedded(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.embedded import make_embedded_datasets
+
+    _set_threads(args.threads)
+    ids = make_embedded_datasets(
+        prefix=args.prefix,
+        size=args.size,
+        seed=args.seed,
+        force=args.force,
+        ref_episodes=args.ref_episodes,
+        progress=not args.no_progress,
+    )
+    for kind, dataset_id in ids.items():
+        print(f"{kind}: {dataset_id}")
+    return 0
+
+
+def _cmd_datasets_synthetic(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.synthetic import make_synthetic_datasets
+
+    ids = make_synthetic_datasets(
+        args.env_id,
+        episodes=args.episodes,
+        prefix=args.prefix,
+        seed=args.seed,
+        force=args.force,
+        noise=args.noise,
+        ref_episodes=args.ref_episodes,
+        progress=not args.no_progress,
+    )
+    for kind, dataset_id in ids.items():
+        print(f"{kind}: {dataset_id}")
+    return 0
+
+
+def _cmd_datasets_list(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.info import format_table, list_datasets
+
+    rows = list_datasets(prefix=args.prefix)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    elif rows:
+        print(format_table(rows))
+    else:
+        print("no local Minari datasets" + (f" under {args.prefix!r}" if args.prefix else ""))
+    return 0
+
+
+def _cmd_datasets_info(args: argparse.Namespace) -> int:
+    from sb3_adr.datasets.info import dataset_info, format_info
+
+    info = dataset_info(args.dataset_id)
+    print(json.dumps(info, indent=2) if args.json else format_info(info))
+    return 0
+
+
+def _add_common_make_args(parser: argparse.ArgumentParser, prefix: str) -> None:
+    parser.add_argument("--prefix", default=prefix, help=f"namespace of the dataset ids (default {prefix!r})")
+    parser.add_argument("--force", action="store_true", help="overwrite existing datasets with the same ids")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of the rollouts")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
+    datasets = subparsers.add_parser("datasets", help="make, list and inspect local Minari datasets")
+    commands = datasets.add_subparsers(dest="datasets_command", metavar="COMMAND", required=True)
+
+    make = commands.add_parser(
+        "make",
+        help="make <prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v0 from a behaviour run",
+        description="D4RL recipe: expert = best checkpoint (recorded return), medium = checkpoint nearest "
+        "--medium-fraction of the expert's return, medium-replay = replay rows up to the medium checkpoint, "
+        "medium-expert = medium + expert, random = uniform actions. Actions from the stochastic policy. "
+        "ref_min_score / ref_max_score = mean return of the random / expert policy over --ref-episodes episodes.",
+    )
+    make.add_argument("env_id", metavar="ENV_ID", help="Gymnasium env id, e.g. Hopper-v5")
+    make.add_argument("--from", dest="from_dir", required=True, help="behaviour run folder (sac_*.zip, ...)")
+    make.add_argument("--size", type=_positive_int, default=1_000_000, help="transitions per rolled-out dataset")
+    make.add_argument("--medium-fraction", type=_fraction, default=1 / 3, help="medium = this fraction of expert")
+    make.add_argument("--ref-episodes", type=_positive_int, default=100, help="episodes behind the ref scores")
+    make.add_argument("--only", default=None, help="comma-separated subset, e.g. medium,expert")
+    make.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    _add_common_make_args(make, "local")
+    make.set_defaults(func=_cmd_datasets_make)
+
+    embedded = commands.add_parser(
+        "embedded",
+        help="make small hopper datasets from the actor weights shipped with the package (no download)",
+        description="Roll out the Hopper-v5 expert/medium actors shipped in sb3_adr/datasets/weights into "
+        "<prefix>/hopper/{random,medium,expert,medium-expert}-v0.",
+    )
+    embedded.add_argument("--size", type=_positive_int, default=None, help="transitions per dataset")
+    embedded.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
+    embedded.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    _add_common_make_args(embedded, "embedded")
+    embedded.set_defaults(func=_cmd_datasets_embedded)
+
+    synthetic = commands.add_parser(
+        "synthetic",
+        help="make small synthetic Adroit / Kitchen datasets from scripted and noisy policies",
+        description="Scripted controllers (and noisy versions of them) for AdroitHandDoor/Pen/Hammer/Relocate-v1 "
+        "and FrankaKitchen-v1, written under synthetic/<env>/...: NOT the human/cloned D4RL data.",
+    )
+    synthetic.add_argument("env_id", metavar="ENV_ID", help="AdroitHandDoor-v1, ..., or FrankaKitchen-v1")
+    synthetic.add_argument("--episodes", type=_positive_int, default=None, help="episodes per dataset")
+    synthetic.add_argument("--noise", type=float, default=None, help="std of the Gaussian action noise")
+    synthetic.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
+    _add_common_make_args(synthetic, "synthetic")
+    synthetic.set_defaults(func=_cmd_datasets_synthetic)
+
+    listing = commands.add_parser("list", help="list local Minari datasets", description="List local datasets.")
+    listing.add_argument("--prefix", default=None, help="only ids under this namespace, e.g. local/hopper")
+    listing.add_argument("--json", action="store_true", help="print JSON")
+    listing.set_defaults(func=_cmd_datasets_list)
+
+    info = commands.add_parser(
+        "info",
+        help="sizes, episodes, returns and reference scores of a local dataset",
+        description="Print what a local Minari dataset holds.",
+    )
+    info.add_argument("dataset_id", metavar="ID", help="Minari dataset id, e.g. local/hopper/medium-v0")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=_cmd_datasets_info)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``sb3-adr`` (subcommands ``behavior`` and ``datasets``)."""
+    parser = argparse.ArgumentParser(
+        prog="sb3-adr",
+        description="ADR tooling: SB3 SAC behaviour policies and local Minari datasets made with the D4RL recipe.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _add_behavior(subparsers)
+    _add_datasets(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sb3-adr`` console script.
+
+    :param argv: arguments (default: ``sys.argv[1:]``)
+    :return: exit status
+    """
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (FileExistsError, FileNotFoundError, ValueError) as error:
+        print(f"sb3-adr: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

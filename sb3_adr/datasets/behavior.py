@@ -1,0 +1,580 @@
+"""Behaviour policies: resumable SB3 SAC training runs, in the layout that ``sb3-adr datasets make`` reads.
+
+Layout of a run folder (the same as ``behavior_policies/<ENV>/`` in the shared folder):
+
+- ``sac_<steps>.zip``: the SAC model after ``steps`` environment steps (``SAC.load``).
+- ``checkpoints.jsonl``: one line per checkpoint, ``steps``, ``mean_return``, ``std_return`` (deterministic
+  evaluation), ``wall_s`` (training wall time so far), ``path``; runs made here add ``replay_end`` (number of
+  replay rows stored at that checkpoint).
+- ``replay_<start>_<end>.npz``: replay-buffer rows ``start..end-1`` (float32 ``obs``, ``next_obs``, ``actions``,
+  ``rewards``, ``dones``, ``timeouts``). At the callback of step ``N`` the transition of step ``N`` is not stored
+  yet, so the chunk ending at checkpoint ``N`` ends at row ``N - 1`` (as in the shared runs).
+
+Runs made here also keep ``replay_buffer.pkl`` (SB3 ``save_replay_buffer``) and ``state.json`` so that a killed
+run resumes from its latest checkpoint. Every file is written to a temporary name and renamed into place; the
+``checkpoints.jsonl`` line is written last and is what makes a checkpoint count.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import os
+import re
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import save_to_pkl
+from tqdm.auto import tqdm
+
+from sb3_adr.datasets.rollout import evaluate_returns, make_env
+
+CHECKPOINTS_FILE = "checkpoints.jsonl"
+STATE_FILE = "state.json"
+REPLAY_BUFFER_FILE = "replay_buffer.pkl"
+REPLAY_KEYS = ("obs", "next_obs", "actions", "rewards", "dones", "timeouts")
+_ZIP_RE = re.compile(r"^sac_(\d+)\.zip$")
+_CHUNK_RE = re.compile(r"^replay_(\d+)_(\d+)\.npz$")
+EVAL_SEED_OFFSET = 10_000
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Reading a run folder
+# ----------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ReplayChunk:
+    """One ``replay_<start>_<end>.npz`` file: replay rows ``start..end-1``."""
+
+    start: int
+    end: int
+    path: Path
+
+
+def read_checkpoints(run_dir: str | Path) -> list[dict[str, Any]]:
+    """Read ``checkpoints.jsonl`` of a run folder (a malformed last line, from a kill mid-write, is ignored).
+
+    :param run_dir: run folder
+    :return: the checkpoint records sorted by ``steps``
+    """
+    path = Path(run_dir) / CHECKPOINTS_FILE
+    if not path.exists():
+        raise FileNotFoundError(
+            f"No {CHECKPOINTS_FILE} in {run_dir}: pass a folder made by `sb3-adr behavior train` "
+            "(or laid out like behavior_policies/<ENV>/)"
+        )
+    records = []
+    lines = path.read_text().splitlines()
+    for number, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if number == len(lines) - 1:
+                break
+            raise ValueError(f"{path}: line {number + 1} is not valid JSON; fix or remove it") from None
+    return sorted(records, key=lambda record: int(record["steps"]))
+
+
+def list_replay_chunks(run_dir: str | Path) -> list[ReplayChunk]:
+    """The ``replay_<start>_<end>.npz`` files of a run folder, sorted by ``start``.
+
+    :param run_dir: run folder
+    :return: list of chunks
+    """
+    chunks = []
+    for path in Path(run_dir).iterdir():
+        match = _CHUNK_RE.match(path.name)
+        if match:
+            chunks.append(ReplayChunk(int(match.group(1)), int(match.group(2)), path))
+    return sorted(chunks, key=lambda chunk: chunk.start)
+
+
+def checkpoint_path(run_dir: str | Path, record: dict[str, Any]) -> Path:
+    """Path of the model zip of a checkpoint record.
+
+    :param run_dir: run folder
+    :param record: one record of ``checkpoints.jsonl``
+    :return: path of ``sac_<steps>.zip``
+    """
+    path = Path(run_dir) / record.get("path", f"sac_{int(record['steps'])}.zip")
+    if not path.exists():
+        raise FileNotFoundError(f"Checkpoint {path} listed in {CHECKPOINTS_FILE} is missing")
+    return path
+
+
+def load_replay(run_dir: str | Path, end: int) -> dict[str, np.ndarray]:
+    """Concatenate the replay chunks of a run covering rows ``0..end-1``.
+
+    :param run_dir: run folder
+    :param end: number of rows wanted (the ``replay_end`` of a checkpoint)
+    :return: dict of float32 arrays ``obs``, ``next_obs``, ``actions``, ``rewards``, ``dones``, ``timeouts``
+    """
+    pieces: dict[str, list[np.ndarray]] = {key: [] for key in REPLAY_KEYS}
+    position = 0
+    for chunk in list_replay_chunks(run_dir):
+        if chunk.start >= end:
+            break
+        if chunk.start != position:
+            raise ValueError(
+                f"Replay chunks of {run_dir} are not contiguous: expected a chunk starting at row {position}, "
+                f"found {chunk.path.name}"
+            )
+        with np.load(chunk.path) as data:
+            stop = min(chunk.end, end) - chunk.start
+            for key in REPLAY_KEYS:
+                pieces[key].append(np.asarray(data[key][:stop], dtype=np.float32))
+        position = chunk.start + stop
+    if position < end:
+        raise ValueError(f"Replay chunks of {run_dir} cover rows 0..{position - 1}, but {end} rows were asked for")
+    return {key: np.concatenate(values) for key, values in pieces.items()}
+
+
+def replay_end_of(run_dir: str | Path, record: dict[str, Any]) -> int:
+    """Number of replay rows stored at a checkpoint.
+
+    Records written here carry ``replay_end``; for other runs (the shared layout), it is the end of the last
+    chunk that ends at or before ``steps``.
+
+    :param run_dir: run folder
+    :param record: one record of ``checkpoints.jsonl``
+    :return: the row count
+    """
+    if "replay_end" in record:
+        return int(record["replay_end"])
+    ends = [chunk.end for chunk in list_replay_chunks(run_dir) if chunk.end <= int(record["steps"])]
+    if not ends:
+        raise ValueError(f"No replay chunk of {run_dir} ends at or before step {record['steps']}")
+    return max(ends)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Atomic writes
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, write: Callable[[io.BufferedWriter], None]) -> None:
+    """Write a file through ``write(file)`` to a temporary name, fsync, and rename it to ``path``."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as file:
+        write(file)  # SB3's savers may close the file themselves
+    with open(tmp, "rb") as file:
+        os.fsync(file.fileno())
+    os.replace(tmp, path)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    _atomic_write(path, lambda file: file.write(text.encode()))
+
+
+def _save_chunk(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    _atomic_write(path, lambda file: np.savez(file, **arrays))
+
+
+def _append_line(path: Path, record: dict[str, Any]) -> None:
+    with open(path, "a") as file:
+        file.write(json.dumps(record) + "\n")
+        file.flush()
+        os.fsync(file.fileno())
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Training
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def _buffer_rows(model: SAC, start: int, end: int) -> dict[str, np.ndarray]:
+    """Replay rows ``start..end-1`` of the (single-env) SB3 replay buffer, as float32 arrays."""
+    buffer = model.replay_buffer
+    assert buffer is not None
+    rows = slice(start, end)
+    return {
+        "obs": buffer.observations[rows, 0].astype(np.float32),
+        "next_obs": buffer.next_observations[rows, 0].astype(np.float32),
+        "actions": buffer.actions[rows, 0].astype(np.float32),
+        "rewards": buffer.rewards[rows, 0].astype(np.float32),
+        "dones": buffer.dones[rows, 0].astype(np.float32),
+        "timeouts": buffer.timeouts[rows, 0].astype(np.float32),
+    }
+
+
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def save_trimmed_replay_buffer(model: SAC, file: io.BufferedWriter) -> None:
+    """Pickle the SB3 replay buffer with only its filled rows (SB3's ``save_replay_buffer`` on a trimmed copy).
+
+    SB3 allocates all ``buffer_size`` rows up front (float64 observations: 1.7 GB for Ant-v5 at 1M rows); saving
+    only rows ``0..pos-1`` keeps early checkpoints small. ``load_trimmed_replay_buffer`` pads it back.
+
+    :param model: the SAC model
+    :param file: open binary file to write to
+    """
+    buffer = model.replay_buffer
+    assert buffer is not None
+    if buffer.full:
+        model.save_replay_buffer(file)
+        return
+    trimmed = copy.copy(buffer)
+    for name in _BUFFER_ARRAYS:
+        setattr(trimmed, name, getattr(buffer, name)[: buffer.pos].copy())
+    save_to_pkl(file, trimmed)
+
+
+def load_trimmed_replay_buffer(model: SAC, path: str | Path) -> None:
+    """Load a buffer saved by ``save_trimmed_replay_buffer`` into ``model`` (rows padded to ``buffer_size``).
+
+    :param model: the SAC model
+    :param path: the pickle file
+    """
+    model.load_replay_buffer(path)
+    buffer = model.replay_buffer
+    assert buffer is not None
+    for name in _BUFFER_ARRAYS:
+        array = getattr(buffer, name)
+        if array.shape[0] < buffer.buffer_size:
+            padded = np.zeros((buffer.buffer_size, *array.shape[1:]), dtype=array.dtype)
+            padded[: array.shape[0]] = array
+            setattr(buffer, name, padded)
+
+
+class BehaviorCheckpointCallback(BaseCallback):
+    """Every ``checkpoint_every`` steps (and at the last step): evaluate, save the replay chunk, model, buffer.
+
+    :param run_dir: run folder
+    :param checkpoint_every: steps between checkpoints
+    :param eval_env_id: env id of the evaluation environment
+    :param eval_episodes: number of deterministic evaluation episodes
+    :param replay_start: first replay row not yet written to a chunk
+    :param wall_offset: training wall time of the previous runs of this folder (seconds)
+    :param progress: show a progress bar
+    """
+
+    def __init__(
+        self,
+        run_dir: Path,
+        checkpoint_every: int,
+        eval_env_id: str,
+        eval_episodes: int,
+        replay_start: int = 0,
+        wall_offset: float = 0.0,
+        progress: bool = True,
+        state: dict[str, Any] | None = None,
+    ):
+        super().__init__()
+        self.run_dir = run_dir
+        self.checkpoint_every = checkpoint_every
+        self.eval_env = make_env(eval_env_id)
+        self.eval_episodes = eval_episodes
+        self.replay_start = replay_start
+        self.wall_offset = wall_offset
+        self.progress = progress
+        self.state = dict(state or {})
+        self._start_time = time.time()
+        self._bar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        total = int(self.model._total_timesteps)
+        interactive = sys.stderr.isatty()
+        self._bar = tqdm(
+            total=total,
+            initial=self.model.num_timesteps,
+            disable=not self.progress,
+            desc="SAC",
+            unit="step",
+            mininterval=1.0 if interactive else 60.0,
+            dynamic_ncols=True,
+        )
+
+    def _on_step(self) -> bool:
+        if self._bar is not None:
+            self._bar.update(1)
+        steps = self.model.num_timesteps
+        if steps % self.checkpoint_every == 0 or steps >= self.model._total_timesteps:
+            self.checkpoint(steps)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+    def wall_s(self) -> float:
+        """Training wall time of this folder so far, in seconds."""
+        return round(self.wall_offset + time.time() - self._start_time, 1)
+
+    def checkpoint(self, steps: int) -> dict[str, Any]:
+        """Evaluate and save everything for a checkpoint at ``steps`` environment steps.
+
+        :param steps: current number of environment steps
+        :return: the record appended to ``checkpoints.jsonl``
+        """
+        model = self.model
+        returns = evaluate_returns(
+            self.eval_env,
+            lambda obs: model.predict(obs, deterministic=True)[0],
+            self.eval_episodes,
+            seed=EVAL_SEED_OFFSET,
+        )
+        replay_end = int(model.replay_buffer.pos)
+        if replay_end > self.replay_start:
+            chunk = self.run_dir / f"replay_{self.replay_start}_{replay_end}.npz"
+            _save_chunk(chunk, _buffer_rows(model, self.replay_start, replay_end))
+        zip_name = f"sac_{steps}.zip"
+        _atomic_write(self.run_dir / zip_name, model.save)
+        _atomic_write(self.run_dir / REPLAY_BUFFER_FILE, lambda file: save_trimmed_replay_buffer(model, file))
+        record = {
+            "steps": int(steps),
+            "mean_return": float(np.mean(returns)),
+            "std_return": float(np.std(returns)),
+            "wall_s": self.wall_s(),
+            "path": zip_name,
+            "replay_end": replay_end,
+        }
+        self.state.update(steps=int(steps), replay_end=replay_end, wall_s=record["wall_s"])
+        _atomic_write_text(self.run_dir / STATE_FILE, json.dumps(self.state, indent=2))
+        _append_line(self.run_dir / CHECKPOINTS_FILE, record)
+        self.replay_start = replay_end
+        if self._bar is not None:
+            self._bar.set_postfix(ret=f"{record['mean_return']:.0f}")
+            self._bar.write(
+                f"checkpoint {steps} steps: return {record['mean_return']:.1f} +- {record['std_return']:.1f}"
+            )
+        return record
+
+
+def _new_state(env_id: str, seed: int, checkpoint_every: int, eval_episodes: int) -> dict[str, Any]:
+    return {
+        "env_id": env_id,
+        "seed": seed,
+        "checkpoint_every": checkpoint_every,
+        "eval_episodes": eval_episodes,
+        "algorithm": "SAC",
+        "steps": 0,
+        "replay_end": 0,
+        "wall_s": 0.0,
+    }
+
+
+def _remove_stale_files(run_dir: Path, steps: int, replay_end: int) -> None:
+    """Delete files of an unfinished checkpoint (after ``steps`` / replay row ``replay_end``)."""
+    for path in run_dir.iterdir():
+        zip_match = _ZIP_RE.match(path.name)
+        chunk_match = _CHUNK_RE.match(path.name)
+        if (
+            (zip_match and int(zip_match.group(1)) > steps)
+            or (chunk_match and int(chunk_match.group(1)) >= replay_end)
+            or path.name.startswith(".")
+            and ".tmp-" in path.name
+        ):
+            path.unlink()
+
+
+def _rewrite_checkpoints(run_dir: Path, records: list[dict[str, Any]]) -> None:
+    text = "".join(json.dumps(record) + "\n" for record in records)
+    _atomic_write_text(run_dir / CHECKPOINTS_FILE, text)
+
+
+def _truncate_last_episode(model: SAC, run_dir: Path, replay_end: int) -> None:
+    """Mark replay row ``replay_end - 1`` as a time-limit end: the episode in flight at the kill is cut there.
+
+    The resumed run starts from a fresh reset, so the next row begins a new episode. The last chunk file is
+    rewritten with the same mark so that ``medium-replay`` episodes stay consistent.
+    """
+    buffer = model.replay_buffer
+    assert buffer is not None
+    row = replay_end - 1
+    if row < 0 or buffer.dones[row, 0] > 0:
+        return
+    buffer.dones[row, 0] = 1.0
+    buffer.timeouts[row, 0] = 1.0
+    for chunk in list_replay_chunks(run_dir):
+        if chunk.start <= row < chunk.end:
+            with np.load(chunk.path) as data:
+                arrays = {key: np.array(data[key]) for key in REPLAY_KEYS}
+            arrays["dones"][row - chunk.start] = 1.0
+            arrays["timeouts"][row - chunk.start] = 1.0
+            _save_chunk(chunk.path, arrays)
+
+
+def _resume(run_dir: Path, env_id: str, seed: int, env: Any) -> tuple[SAC, dict[str, Any]] | None:
+    """Load the latest checkpoint of ``run_dir`` (model + replay buffer), or return None for a fresh run."""
+    state_path = run_dir / STATE_FILE
+    if not (run_dir / CHECKPOINTS_FILE).exists():
+        return None
+    records = read_checkpoints(run_dir)
+    if not records:
+        return None
+    if not state_path.exists() or not (run_dir / REPLAY_BUFFER_FILE).exists():
+        raise FileExistsError(
+            f"{run_dir} holds checkpoints but no {STATE_FILE}/{REPLAY_BUFFER_FILE}, so it cannot be resumed "
+            "(a run not made by `sb3-adr behavior train`?); pass another --out folder"
+        )
+    state = json.loads(state_path.read_text())
+    if state.get("env_id") != env_id:
+        raise ValueError(f"{run_dir} is a run of {state.get('env_id')!r}, not {env_id!r}; pass another --out folder")
+    last = records[-1]
+    steps, replay_end = int(last["steps"]), int(last["replay_end"])
+    _rewrite_checkpoints(run_dir, records)  # drops a half-written trailing line
+    _remove_stale_files(run_dir, steps, replay_end)
+    model = SAC.load(checkpoint_path(run_dir, last), env=env, device="cpu")
+    load_trimmed_replay_buffer(model, run_dir / REPLAY_BUFFER_FILE)
+    buffer = model.replay_buffer
+    assert buffer is not None
+    if buffer.full or buffer.pos < replay_end:
+        raise ValueError(
+            f"{run_dir / REPLAY_BUFFER_FILE} holds {buffer.pos} rows but checkpoint {steps} needs {replay_end}; "
+            "the run cannot be resumed, pass another --out folder"
+        )
+    buffer.pos = replay_end  # a buffer saved by an unfinished later checkpoint: its extra rows are dropped
+    _truncate_last_episode(model, run_dir, replay_end)
+    model._last_obs = None  # type: ignore[assignment]  # start from a fresh env reset
+    model.set_random_seed(seed + steps)
+    state.update(steps=steps, replay_end=replay_end, wall_s=float(last.get("wall_s", 0.0)))
+    return model, state
+
+
+def train_behavior(
+    env_id: str,
+    steps: int,
+    out: str | Path,
+    *,
+    checkpoint_every: int = 20_000,
+    seed: int = 0,
+    eval_episodes: int = 10,
+    progress: bool = True,
+    sac_kwargs: dict[str, Any] | None = None,
+    verbose: int = 0,
+) -> list[dict[str, Any]]:
+    """Train (or resume) an SB3 SAC behaviour policy with default hyperparameters, checkpointing into ``out``.
+
+    Calling it again on the same ``out`` resumes from the latest checkpoint (model and replay buffer); nothing
+    already recorded is repeated.
+
+    :param env_id: Gymnasium env id, e.g. ``"Walker2d-v5"``
+    :param steps: total environment steps of the run
+    :param out: run folder (created if missing)
+    :param checkpoint_every: steps between checkpoints (a last one is made at ``steps``)
+    :param seed: seed of SAC and the environment
+    :param eval_episodes: deterministic evaluation episodes per checkpoint
+    :param progress: show a progress bar
+    :param sac_kwargs: extra SAC keyword arguments (default: SB3 defaults)
+    :param verbose: SB3 verbosity
+    :return: the records of ``checkpoints.jsonl``
+    """
+    if steps < 1 or checkpoint_every < 1:
+        raise ValueError(f"--steps ({steps}) and --checkpoint-every ({checkpoint_every}) must be positive")
+    run_dir = Path(out)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = make_env(env_id)
+    resumed = _resume(run_dir, env_id, seed, env)
+    if resumed is None:
+        model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=verbose, **(sac_kwargs or {}))
+        state = _new_state(env_id, seed, checkpoint_every, eval_episodes)
+        _atomic_write_text(run_dir / STATE_FILE, json.dumps(state, indent=2))
+    else:
+        model, state = resumed
+    if steps > model.replay_buffer.buffer_size:
+        raise ValueError(f"--steps {steps} exceeds the replay buffer size {model.replay_buffer.buffer_size}")
+    done_steps = int(state["steps"])
+    if done_steps >= steps:
+        print(f"{run_dir}: already trained for {done_steps} >= {steps} steps; nothing to do", file=sys.stderr)
+        return read_checkpoints(run_dir)
+    callback = BehaviorCheckpointCallback(
+        run_dir,
+        checkpoint_every,
+        env_id,
+        eval_episodes,
+        replay_start=int(state["replay_end"]),
+        wall_offset=float(state["wall_s"]),
+        progress=progress,
+        state=state,
+    )
+    model.learn(total_timesteps=steps - done_steps, callback=callback, reset_num_timesteps=resumed is None)
+    return read_checkpoints(run_dir)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Actor export
+# ----------------------------------------------------------------------------------------------------------------
+
+
+def export_actor(zip_path: str | Path, out: str | Path, *, note: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Save the actor network of an SB3 SAC zip as plain tensors (``torch.load(..., weights_only=True)``).
+
+    Writes ``out`` (a ``.pt`` file: a dict with ``state_dict`` (``latent_pi``, ``mu``, ``log_std`` layers),
+    ``action_low``/``action_high`` tensors and a few plain fields) and ``out`` with suffix ``.json`` (a note:
+    source, env id, net architecture, the recorded return of the checkpoint when a ``checkpoints.jsonl`` sits next
+    to the zip).
+
+    :param zip_path: path of a ``sac_<steps>.zip``
+    :param out: output file (``.pt``)
+    :param note: extra fields for the JSON note (e.g. the command line)
+    :return: the JSON note
+    """
+    zip_path = Path(zip_path)
+    if not zip_path.exists():
+        raise FileNotFoundError(f"No SAC zip at {zip_path}")
+    model = SAC.load(zip_path, device="cpu")
+    actor = model.actor
+    if getattr(actor, "use_sde", False):
+        raise ValueError(f"{zip_path} uses gSDE; only SAC actors with a Gaussian head can be exported")
+    state_dict = {key: value.detach().cpu().clone() for key, value in actor.state_dict().items()}
+    hidden = [int(layer.out_features) for layer in actor.latent_pi if isinstance(layer, th.nn.Linear)]
+    activation = actor.activation_fn.__name__
+    payload = {
+        "state_dict": state_dict,
+        "action_low": th.as_tensor(model.action_space.low, dtype=th.float32),
+        "action_high": th.as_tensor(model.action_space.high, dtype=th.float32),
+        "net_arch": hidden,
+        "activation": activation,
+        "obs_dim": int(np.prod(model.observation_space.shape)),
+        "action_dim": int(np.prod(model.action_space.shape)),
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out, lambda file: th.save(payload, file))
+    record = _record_of_zip(zip_path)
+    info: dict[str, Any] = {
+        "source": zip_path.name,
+        "env_id": _env_id_from_record(zip_path),
+        "num_timesteps": int(model.num_timesteps),
+        "net_arch": hidden,
+        "activation": activation,
+        "file": out.name,
+        "bytes": out.stat().st_size,
+        "recorded": record,
+        **(note or {}),
+    }
+    _atomic_write_text(out.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    return info
+
+
+def _record_of_zip(zip_path: Path) -> dict[str, Any] | None:
+    """The ``checkpoints.jsonl`` record of a zip, if the file sits next to it."""
+    try:
+        records = read_checkpoints(zip_path.parent)
+    except FileNotFoundError:
+        return None
+    for record in records:
+        if Path(record.get("path", "")).name == zip_path.name:
+            return record
+    return None
+
+
+def _env_id_from_record(zip_path: Path) -> str | None:
+    state = zip_path.parent / STATE_FILE
+    if state.exists():
+        return json.loads(state.read_text()).get("env_id")
+    # The shared layout names the folder after the env id.
+    return zip_path.parent.name if re.match(r"^\w+-v\d+$", zip_path.parent.name) else None

@@ -1,0 +1,295 @@
+"""The D4RL recipe: five local Minari datasets from one SB3 SAC behaviour run.
+
+Given a run folder (``sb3-adr behavior train`` output, or the shared ``behavior_policies/<ENV>/`` layout):
+
+- *expert*: rollouts of the best checkpoint by recorded ``mean_return``;
+- *medium*: rollouts of the checkpoint whose recorded return is nearest ``medium_fraction`` x the expert's;
+- *medium-replay*: the replay-buffer rows up to the medium checkpoint, split into episodes;
+- *medium-expert*: the medium episodes followed by the expert episodes;
+- *random*: uniformly random actions.
+
+Rollout actions are sampled from the stochastic SAC policy (``tanh(mu + std * noise)``, what SB3's
+``predict(obs, deterministic=False)`` does and what D4RL used). ``ref_min_score`` / ``ref_max_score`` are the
+mean returns of the random policy and the (stochastic) expert policy over ``ref_episodes`` episodes, computed once
+and stored in all five datasets.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from minari.data_collector import EpisodeBuffer
+
+from sb3_adr.datasets.behavior import checkpoint_path, load_replay, read_checkpoints, replay_end_of
+from sb3_adr.datasets.embedded import SquashedGaussianActor
+from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, require_episodes
+from sb3_adr.datasets.writer import dataset_exists, validate_dataset_id, write_dataset
+
+DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
+# Offsets of the reset seeds, so that no two rollouts (or the reference-score episodes) share initial states.
+SEED_OFFSETS = {"ref-random": 1_000_000, "ref-expert": 2_000_000, "random": 3_000_000, "medium": 4_000_000}
+SEED_OFFSETS["expert"] = 5_000_000
+CONTINUITY_ATOL = 1e-4
+
+
+def env_short_name(env_id: str) -> str:
+    """Lower-case env name without version: ``"HalfCheetah-v5"`` -> ``"halfcheetah"``.
+
+    :param env_id: Gymnasium env id
+    :return: the short name used in dataset ids
+    """
+    match = re.match(r"^(?:.*/)?([A-Za-z0-9_]+?)(?:-v\d+)?$", env_id)
+    if match is None:
+        raise ValueError(f"Cannot derive a dataset name from env id {env_id!r}; expected e.g. 'Hopper-v5'")
+    return match.group(1).lower()
+
+
+def dataset_ids(env_id: str, prefix: str = "local", kinds: Sequence[str] = DATASET_KINDS) -> dict[str, str]:
+    """The ids ``<prefix>/<env>/<kind>-v0`` of the recipe's datasets.
+
+    :param env_id: Gymnasium env id
+    :param prefix: namespace
+    :param kinds: dataset kinds
+    :return: ``{kind: dataset_id}``
+    """
+    ids = {kind: f"{prefix.strip('/')}/{env_short_name(env_id)}/{kind}-v0" for kind in kinds}
+    for dataset_id in ids.values():
+        validate_dataset_id(dataset_id)
+    return ids
+
+
+def choose_checkpoints(
+    records: Sequence[dict[str, Any]], medium_fraction: float = 1 / 3
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Pick the expert (best recorded return; the later one on ties) and medium checkpoints.
+
+    :param records: records of ``checkpoints.jsonl``
+    :param medium_fraction: medium = the checkpoint whose return is nearest this fraction of the expert's
+    :return: ``(medium_record, expert_record)``
+    """
+    if not records:
+        raise ValueError("No checkpoints recorded: train a behaviour policy first (`sb3-adr behavior train`)")
+    expert = max(records, key=lambda record: (float(record["mean_return"]), int(record["steps"])))
+    target = medium_fraction * float(expert["mean_return"])
+    medium = min(records, key=lambda record: (abs(float(record["mean_return"]) - target), int(record["steps"])))
+    return medium, expert
+
+
+def replay_to_episodes(replay: dict[str, np.ndarray], check_continuity: bool = True) -> list[EpisodeBuffer]:
+    """Split replay rows into Minari episode buffers on ``dones`` (a trailing partial episode is dropped).
+
+    ``terminated = dones and not timeouts``, ``truncated = timeouts``. An episode's T+1-th observation is the
+    ``next_obs`` of its last row.
+
+    :param replay: arrays ``obs``, ``next_obs``, ``actions``, ``rewards``, ``dones``, ``timeouts`` (one row per step)
+    :param check_continuity: check that ``obs[t + 1] == next_obs[t]`` inside episodes (rows in order, no gaps)
+    :return: episode buffers
+    """
+    dones = replay["dones"] > 0.5
+    timeouts = replay["timeouts"] > 0.5
+    ends = np.flatnonzero(dones)
+    if check_continuity:
+        inside = np.flatnonzero(~dones[:-1])
+        gap = np.abs(replay["obs"][inside + 1] - replay["next_obs"][inside])
+        if gap.size and float(gap.max()) > CONTINUITY_ATOL:
+            row = int(inside[np.argmax(gap.max(axis=1))])
+            raise ValueError(
+                f"Replay rows are not consecutive at row {row} (obs[{row + 1}] != next_obs[{row}]): the replay "
+                "chunks are out of order or have gaps; check the replay_<start>_<end>.npz files"
+            )
+    episodes = []
+    start = 0
+    for end in ends:
+        rows = slice(start, end + 1)
+        observations = np.concatenate([replay["obs"][rows], replay["next_obs"][end : end + 1]]).astype(np.float64)
+        terminations = np.zeros(end + 1 - start, dtype=bool)
+        truncations = np.zeros(end + 1 - start, dtype=bool)
+        truncations[-1] = bool(timeouts[end])
+        terminations[-1] = not truncations[-1]
+        episodes.append(
+            EpisodeBuffer(
+                id=len(episodes),
+                observations=observations,
+                actions=replay["actions"][rows].copy(),
+                rewards=replay["rewards"][rows].astype(np.float64),
+                terminations=terminations,
+                truncations=truncations,
+            )
+        )
+        start = end + 1
+    return episodes
+
+
+def load_actor(run_dir: str | Path, record: dict[str, Any]) -> SquashedGaussianActor:
+    """The actor of a checkpoint of a run, as a ``SquashedGaussianActor`` (fast numpy rollouts).
+
+    :param run_dir: run folder
+    :param record: a record of ``checkpoints.jsonl``
+    :return: the actor
+    """
+    from stable_baselines3 import SAC
+
+    return SquashedGaussianActor.from_sb3(SAC.load(checkpoint_path(run_dir, record), device="cpu"))
+
+
+def _checkpoint_summary(records: Sequence[dict[str, Any]]) -> str:
+    return ", ".join(f"{int(r['steps'])}: {float(r['mean_return']):.1f}" for r in records)
+
+
+def _describe(kind: str, context: dict[str, Any], returns: np.ndarray) -> str:
+    medium, expert = context["medium"], context["expert"]
+    what = {
+        "random": "uniformly random actions",
+        "medium": f"rollouts of the medium checkpoint sac_{medium['steps']} (recorded return "
+        f"{medium['mean_return']:.1f}, the checkpoint nearest {context['fraction']:.3f} x the expert's return)",
+        "expert": f"rollouts of the expert checkpoint sac_{expert['steps']} (best recorded return "
+        f"{expert['mean_return']:.1f})",
+        "medium-replay": f"the SAC replay-buffer rows 0..{(context['replay_end'] or 0) - 1} (up to the medium "
+        f"checkpoint sac_{medium['steps']}), split into episodes on dones, trailing partial episode dropped",
+        "medium-expert": "the medium dataset's episodes followed by the expert dataset's episodes",
+    }[kind]
+    rollout = (
+        f" Up to {context['size']} transitions, trailing partial episode dropped, stochastic actions "
+        "(tanh(mu + std * noise), as SB3 predict(deterministic=False) and D4RL)."
+        if kind in ("random", "medium", "expert")
+        else ""
+    )
+    return (
+        f"sb3-adr local dataset, D4RL recipe, {context['env_id']}: {kind} = {what}.{rollout} Behaviour policy: SB3 "
+        f"SAC (default hyperparameters) run {context['run_name']}, checkpoints (steps: recorded mean return over "
+        f"deterministic evaluation episodes): {_checkpoint_summary(context['records'])}. This dataset: "
+        f"{len(returns)} episodes, mean return {np.mean(returns):.1f} (std {np.std(returns):.1f}). "
+        f"ref_min_score {context['ref_min']:.2f} = mean return of uniformly random actions, ref_max_score "
+        f"{context['ref_max']:.2f} = mean return of the expert checkpoint with stochastic actions "
+        f"(deterministic=False), each over {context['ref_episodes']} episodes. Seed {context['seed']}."
+    )
+
+
+def _refuse_existing(ids: dict[str, str], force: bool) -> None:
+    existing = [dataset_id for dataset_id in ids.values() if dataset_exists(dataset_id)]
+    if existing and not force:
+        raise FileExistsError(
+            f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
+            "or use --prefix / --only"
+        )
+
+
+def make_datasets(
+    env_id: str,
+    from_dir: str | Path,
+    *,
+    size: int = 1_000_000,
+    prefix: str = "local",
+    medium_fraction: float = 1 / 3,
+    force: bool = False,
+    seed: int = 0,
+    ref_episodes: int = 100,
+    only: Sequence[str] | None = None,
+    progress: bool = False,
+) -> dict[str, str]:
+    """Make ``<prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v0`` from a behaviour run.
+
+    :param env_id: Gymnasium env id of the run, e.g. ``"Hopper-v5"``
+    :param from_dir: run folder (``sac_<steps>.zip``, ``checkpoints.jsonl``, ``replay_<start>_<end>.npz``)
+    :param size: transitions per rolled-out dataset (random, medium, expert)
+    :param prefix: namespace of the ids
+    :param medium_fraction: medium = checkpoint nearest this fraction of the expert's return
+    :param force: overwrite existing datasets
+    :param seed: base seed of the resets and the action noise
+    :param ref_episodes: episodes behind ``ref_min_score`` and ``ref_max_score``
+    :param only: subset of the kinds to make (default all five)
+    :param progress: progress bars
+    :return: ``{kind: dataset_id}`` of the datasets made
+    """
+    kinds = list(DATASET_KINDS if only is None else only)
+    unknown = sorted(set(kinds) - set(DATASET_KINDS))
+    if unknown or not kinds:
+        raise ValueError(f"Unknown dataset kind(s) {unknown or kinds}; choose from {', '.join(DATASET_KINDS)}")
+    if not 0.0 < medium_fraction < 1.0:
+        raise ValueError(f"medium_fraction must be strictly between 0 and 1, got {medium_fraction}")
+    run_dir = Path(from_dir)
+    records = read_checkpoints(run_dir)
+    medium, expert = choose_checkpoints(records, medium_fraction)
+    ids = dataset_ids(env_id, prefix, kinds)
+    _refuse_existing(ids, force)
+    start = time.time()
+    th.manual_seed(seed)
+    actors = {"medium": load_actor(run_dir, medium), "expert": load_actor(run_dir, expert)}
+    ref_min = float(np.mean(_rollout_returns(env_id, None, ref_episodes, seed, "ref-random", progress)))
+    expert_policy = actors["expert"].as_policy(deterministic=False, seed=seed + 2)
+    ref_max = float(np.mean(_rollout_returns(env_id, expert_policy, ref_episodes, seed, "ref-expert", progress)))
+    context = {
+        "env_id": env_id,
+        "run_name": run_dir.name,
+        "records": records,
+        "medium": medium,
+        "expert": expert,
+        "fraction": medium_fraction,
+        "size": size,
+        "seed": seed,
+        "ref_min": ref_min,
+        "ref_max": ref_max,
+        "ref_episodes": ref_episodes,
+        "replay_end": replay_end_of(run_dir, medium) if "medium-replay" in kinds else None,
+    }
+    episodes = _episodes_for(kinds, env_id, run_dir, actors, context, progress)
+    for kind in kinds:
+        write_dataset(
+            ids[kind],
+            episodes[kind],
+            env_id=env_id,
+            ref_min_score=ref_min,
+            ref_max_score=ref_max,
+            num_episodes_average_score=ref_episodes,
+            description=_describe(kind, context, episode_returns(episodes[kind])),
+            algorithm_name="random" if kind == "random" else "SB3 SAC",
+            force=force,
+            progress=progress,
+        )
+    if progress:
+        print(f"made {', '.join(ids.values())} in {time.time() - start:.0f} s")
+    return ids
+
+
+def _rollout_returns(env_id: str, policy: Any, episodes: int, seed: int, what: str, progress: bool) -> np.ndarray:
+    return evaluate_returns(env_id, policy, episodes, seed=seed + SEED_OFFSETS[what], progress=progress, desc=what)
+
+
+def _episodes_for(
+    kinds: Sequence[str],
+    env_id: str,
+    run_dir: Path,
+    actors: dict[str, SquashedGaussianActor],
+    context: dict[str, Any],
+    progress: bool,
+) -> dict[str, list[EpisodeBuffer]]:
+    """Collect (or read from the replay) the episodes of each requested kind, each once."""
+    needed = set(kinds) | ({"medium", "expert"} if "medium-expert" in kinds else set())
+    seed, size = int(context["seed"]), int(context["size"])
+    episodes: dict[str, list[EpisodeBuffer]] = {}
+    noise_seeds = {"medium": seed + 1, "expert": seed + 3}
+    for kind in ("random", "medium", "expert"):
+        if kind not in needed:
+            continue
+        policy = None if kind == "random" else actors[kind].as_policy(deterministic=False, seed=noise_seeds[kind])
+        episodes[kind] = collect_episodes(
+            env_id, policy, n_transitions=size, seed=seed + SEED_OFFSETS[kind], progress=progress, desc=kind
+        )
+        require_episodes(episodes[kind], kind, size)
+    if "medium-expert" in needed:
+        episodes["medium-expert"] = episodes["medium"] + episodes["expert"]
+    if "medium-replay" in needed:
+        replay = load_replay(run_dir, int(context["replay_end"]))
+        episodes["medium-replay"] = replay_to_episodes(replay)
+        if not episodes["medium-replay"]:
+            raise ValueError(
+                f"The replay rows up to the medium checkpoint sac_{context['medium']['steps']} hold no complete "
+                "episode; train longer or choose another --medium-fraction"
+            )
+    return episodes

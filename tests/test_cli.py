@@ -1,0 +1,198 @@
+"""The ``sb3-adr`` console script: behaviour training (resumable), dataset making, listing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sb3_adr.cli import build_parser, main
+from sb3_adr.datasets.behavior import list_replay_chunks, load_replay, read_checkpoints
+
+REPLAY_KEYS = {"obs", "next_obs", "actions", "rewards", "dones", "timeouts"}
+
+
+@pytest.fixture(autouse=True)
+def offline_minari(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A 400-step SAC run on Hopper-v5 with checkpoints every 200 steps (shared by the tests of this module)."""
+    out = tmp_path_factory.mktemp("behavior") / "Hopper-v5"
+    argv = ["behavior", "train", "Hopper-v5", "--steps", "400", "--checkpoint-every", "200", "--out", str(out)]
+    assert main([*argv, "--eval-episodes", "2", "--no-progress"]) == 0
+    return out
+
+
+def _help_of(argv):
+    with pytest.raises(SystemExit) as exit_info:
+        build_parser().parse_args([*argv, "--help"])
+    return exit_info.value.code
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [],
+        ["behavior"],
+        ["behavior", "train"],
+        ["behavior", "export-actor"],
+        ["datasets"],
+        ["datasets", "make"],
+        ["datasets", "embedded"],
+        ["datasets", "synthetic"],
+        ["datasets", "list"],
+        ["datasets", "info"],
+    ],
+)
+def test_every_command_has_help(argv, capsys):
+    assert _help_of(argv) == 0
+    assert "usage: sb3-adr" in capsys.readouterr().out
+
+
+def test_behavior_train_writes_the_shared_layout(tiny_run):
+    records = read_checkpoints(tiny_run)
+    assert [record["steps"] for record in records] == [200, 400]
+    for record in records:
+        assert {"steps", "mean_return", "std_return", "wall_s", "path"} <= set(record)
+        assert (tiny_run / record["path"]).exists()
+    chunks = list_replay_chunks(tiny_run)
+    # At the callback of step N the transition of step N is not stored yet: rows 0..198, then 199..398.
+    assert [(chunk.start, chunk.end) for chunk in chunks] == [(0, 199), (199, 399)]
+    with np.load(chunks[0].path) as data:
+        assert set(data.files) == REPLAY_KEYS
+        assert all(data[key].dtype == np.float32 for key in REPLAY_KEYS)
+        assert data["obs"].shape == (199, 11) and data["actions"].shape == (199, 3)
+    replay = load_replay(tiny_run, 399)
+    inside = np.flatnonzero(replay["dones"][:-1] == 0)
+    np.testing.assert_allclose(replay["obs"][inside + 1], replay["next_obs"][inside])
+
+
+def test_behavior_train_resumes_without_duplicating_checkpoints(tiny_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    # Leftovers of a kill during the checkpoint at 600: a half-written line, a stale zip and chunk.
+    with open(run / "checkpoints.jsonl", "a") as file:
+        file.write('{"steps": 600, "mean_ret')
+    (run / "sac_600.zip").write_bytes(b"partial")
+    (run / "replay_399_599.npz").write_bytes(b"partial")
+    argv = ["behavior", "train", "Hopper-v5", "--steps", "600", "--checkpoint-every", "200", "--out", str(run)]
+    assert main([*argv, "--eval-episodes", "2", "--no-progress"]) == 0
+    lines = (run / "checkpoints.jsonl").read_text().splitlines()
+    assert [json.loads(line)["steps"] for line in lines] == [200, 400, 600]
+    chunks = list_replay_chunks(run)
+    assert [(chunk.start, chunk.end) for chunk in chunks] == [(0, 199), (199, 399), (399, 598)]
+    replay = load_replay(run, 598)
+    # The episode in flight at the restart is cut at row 398 (a time-limit end); the next row starts afresh.
+    assert replay["dones"][398] == 1 and replay["timeouts"][398] == 1
+    # Running again with the same --steps does nothing.
+    assert main([*argv, "--eval-episodes", "2", "--no-progress"]) == 0
+    assert len((run / "checkpoints.jsonl").read_text().splitlines()) == 3
+
+
+def test_behavior_train_refuses_a_folder_of_another_env(tiny_run, capsys):
+    argv = ["behavior", "train", "Walker2d-v5", "--steps", "600", "--out", str(tiny_run), "--no-progress"]
+    assert main(argv) == 2
+    assert "Hopper-v5" in capsys.readouterr().err
+
+
+def _replay_rows_kept(run, end):
+    """Rows 0..end-1 of the run's replay, and how many belong to complete episodes."""
+    replay = load_replay(run, end)
+    done_rows = np.flatnonzero(replay["dones"] > 0.5)
+    return replay, int(done_rows[-1]) + 1 if done_rows.size else 0
+
+
+def test_datasets_make_whole_chain(tiny_run, capsys):
+    import minari
+
+    from sb3_adr.datasets import evaluate_returns
+
+    argv = ["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--size", "300", "--ref-episodes", "2"]
+    assert main([*argv, "--no-progress"]) == 0
+    kinds = ["random", "medium", "medium-replay", "medium-expert", "expert"]
+    datasets = {kind: minari.load_dataset(f"local/hopper/{kind}-v0") for kind in kinds}
+
+    # Reference scores: random / expert mean returns over --ref-episodes episodes, the same in all five datasets.
+    ref_min = float(np.mean(evaluate_returns("Hopper-v5", None, 2, seed=1_000_000)))
+    for dataset in datasets.values():
+        metadata = dataset.storage.metadata
+        assert metadata["ref_min_score"] == pytest.approx(ref_min)
+        assert metadata["ref_max_score"] == datasets["expert"].storage.metadata["ref_max_score"]
+        assert metadata["num_episodes_average_score"] == 2
+        assert "D4RL recipe" in metadata["description"] and "200: 31" in metadata["description"]
+        assert np.all(np.isfinite(minari.get_normalized_score(dataset, np.array([0.0, 100.0]))))
+
+    # Rollout sizes: at most --size transitions, complete episodes only.
+    for kind in ("random", "medium", "expert"):
+        assert 0 < datasets[kind].total_steps <= 300
+        for episode in datasets[kind].iterate_episodes():
+            assert episode.terminations[-1] or episode.truncations[-1]
+            assert len(episode.observations) == len(episode.actions) + 1
+    merged = datasets["medium-expert"]
+    assert merged.total_steps == datasets["medium"].total_steps + datasets["expert"].total_steps
+    assert merged.total_episodes == datasets["medium"].total_episodes + datasets["expert"].total_episodes
+
+    # Medium = the checkpoint nearest 1/3 of the best return (200 steps here); medium-replay = its 199 replay
+    # rows, split on dones, without the trailing partial episode.
+    records = read_checkpoints(tiny_run)
+    assert max(records, key=lambda r: r["mean_return"])["steps"] == 400
+    assert "sac_200" in datasets["medium"].storage.metadata["description"]
+    replay, kept = _replay_rows_kept(tiny_run, 199)
+    medium_replay = datasets["medium-replay"]
+    assert medium_replay.total_steps == kept
+    assert medium_replay.total_episodes == int(np.sum(replay["dones"][:kept] > 0.5))
+    start = 0
+    for episode in medium_replay.iterate_episodes():
+        end = start + len(episode.actions)
+        np.testing.assert_allclose(episode.observations[:-1], replay["obs"][start:end], rtol=1e-6)
+        np.testing.assert_allclose(episode.observations[-1], replay["next_obs"][end - 1], rtol=1e-6)
+        np.testing.assert_allclose(episode.actions, replay["actions"][start:end])
+        np.testing.assert_allclose(episode.rewards, replay["rewards"][start:end], rtol=1e-6)
+        timeout = replay["timeouts"][end - 1] > 0.5
+        assert episode.truncations[-1] == timeout and episode.terminations[-1] == (not timeout)
+        assert not np.any(episode.terminations[:-1] | episode.truncations[:-1])
+        start = end
+    capsys.readouterr()
+
+    # Refusal to overwrite, --force, --only.
+    assert main([*argv, "--no-progress"]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert main([*argv, "--no-progress", "--force", "--only", "medium,expert"]) == 0
+
+    assert main(["datasets", "list", "--prefix", "local/hopper"]) == 0
+    listing = capsys.readouterr().out
+    assert all(f"local/hopper/{kind}-v0" in listing for kind in kinds)
+    assert main(["datasets", "info", "local/hopper/medium-replay-v0", "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["total_steps"] == kept and info["ref_min_score"] == pytest.approx(ref_min)
+
+
+def test_datasets_make_rejects_unknown_kinds(tiny_run):
+    with pytest.raises(SystemExit, match="unknown dataset kind"):
+        main(["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--only", "medium,bogus"])
+
+
+def test_datasets_info_of_a_missing_id_names_it(capsys):
+    assert main(["datasets", "info", "local/hopper/nothing-v0"]) == 2
+    assert "local/hopper/nothing-v0" in capsys.readouterr().err
+
+
+def test_export_actor_writes_plain_tensors_and_a_note(tiny_run, tmp_path):
+    import torch
+
+    out = tmp_path / "actor.pt"
+    assert main(["behavior", "export-actor", str(tiny_run / "sac_400.zip"), "--out", str(out)]) == 0
+    payload = torch.load(out, weights_only=True)
+    assert set(payload["state_dict"]) == {
+        f"{name}.{kind}" for name in ("latent_pi.0", "latent_pi.2", "mu", "log_std") for kind in ("weight", "bias")
+    }
+    note = json.loads(out.with_suffix(".json").read_text())
+    assert note["env_id"] == "Hopper-v5" and note["recorded"]["steps"] == 400
+    assert note["command"].startswith("sb3-adr behavior export-actor")
