@@ -10,6 +10,7 @@ Models are saved without pickle (see ``sb3_adr.serialization``).
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -49,6 +50,7 @@ from sb3_adr.envs import make_env
 from sb3_adr.objectives import (
     LOSSES,
     check_objective,
+    effective_sample_fraction,
     max_expert_density_loss,
     needs_density,
     sample_coefficients,
@@ -101,10 +103,12 @@ class ADR(BaseAlgorithm):
     :param n_importance_samples: L, importance samples of the log-density (1)
     :param normalize_observations: normalise observations with D's statistics (kept inside the saved policy)
     :param density_from: path of estimators saved by ``save_density``, reused instead of pretraining
-    :param weight_temperature: tau of ``"density_ratio"``
+    :param weight_temperature: tau of ``"density_ratio"``, in units of the standard deviation of W over D
     :param max_weight: cap of ``"density_ratio"``'s weights before normalisation
     :param policy_data: ``"all"`` (``D = D^ u D*``, the paper) or ``"demonstrations"`` (``D*`` only: BC on ``D*``)
     :param density_log_interval: estimator steps between log lines during pretraining
+    :param density_precision: ``"float32"`` (default) or ``"bfloat16"``: run the estimators' matmuls under
+        bfloat16 autocast (the log-density arithmetic stays float32), faster on CPUs with AVX512-BF16 / AMX and on GPUs
     :param download: download dataset ids that are not local with Minari's mechanism
     :param policy_kwargs: extra policy arguments (``net_arch``, ``activation_fn``)
     :param tensorboard_log: TensorBoard log directory
@@ -142,6 +146,7 @@ class ADR(BaseAlgorithm):
         max_weight: float = 100.0,
         policy_data: str = "all",
         density_log_interval: int = 1000,
+        density_precision: str = "float32",
         download: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -154,6 +159,8 @@ class ADR(BaseAlgorithm):
         make_density_estimator  # noqa: B018 (validated below, by name)
         if density_estimator not in ("vae", "vqvae"):
             raise ValueError(f"Unknown density_estimator={density_estimator!r}: choose 'vqvae' or 'vae'.")
+        if density_precision not in ("float32", "bfloat16"):
+            raise ValueError(f"Unknown density_precision={density_precision!r}: choose 'float32' or 'bfloat16'.")
         if policy_data not in ("all", "demonstrations"):
             raise ValueError(f"Unknown policy_data={policy_data!r}: choose 'all' (D^ u D*) or 'demonstrations'.")
         for name, value in [
@@ -191,6 +198,7 @@ class ADR(BaseAlgorithm):
         self.max_weight = float(max_weight)
         self.policy_data = policy_data
         self.density_log_interval = density_log_interval
+        self.density_precision = density_precision
         self.download = download
         self.density_trained = False
         self.density_weights: th.Tensor | None = None
@@ -330,7 +338,11 @@ class ADR(BaseAlgorithm):
         return [*super()._excluded_save_params(), "_data", "density_weights", "expert_density", "suboptimal_density"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer", "expert_density", "suboptimal_density"], []
+        """The policy and its optimizer; the estimators only once trained (untrained ones are not worth 10 MB)."""
+        modules = ["policy", "policy.optimizer"]
+        if self.density_trained:
+            modules += ["expert_density", "suboptimal_density"]
+        return modules, []
 
     # --------------------------------------------------------------- phase 1
     def pretrain_density(self) -> None:
@@ -344,28 +356,17 @@ class ADR(BaseAlgorithm):
             self._training_tensors()
         if not hasattr(self, "_logger"):
             self._logger = utils.configure_logger(self.verbose, self.tensorboard_log, "ADR_density", True)
-        expert_optimizer = th.optim.Adam(self.expert_density.parameters(), lr=self.density_learning_rate)
-        suboptimal_optimizer = th.optim.Adam(self.suboptimal_density.parameters(), lr=self.density_learning_rate)
+        # fused Adam: the same update in one kernel; it was a third of an estimator step's time on CPU
+        expert_optimizer = th.optim.Adam(self.expert_density.parameters(), lr=self.density_learning_rate, fused=True)
+        suboptimal_optimizer = th.optim.Adam(
+            self.suboptimal_density.parameters(), lr=self.density_learning_rate, fused=True
+        )
         self.expert_density.train()
         self.suboptimal_density.train()
         sums = th.zeros(3, device=self.device)
         start = time.time()
         for step in range(1, self.density_steps + 1):
-            expert_obs, expert_act = self._sample("expert", self.density_batch_size)
-            sub_obs, sub_act = self._sample("suboptimal", self.density_batch_size)
-            generator = self._generator
-            expert_loss = self.expert_density.elbo_loss(expert_obs, expert_act, generator)
-            expert_elbo = self._optimizer_step(expert_optimizer, expert_loss)
-            ade = th.zeros((), device=self.device)
-            if self.ade_weight > 0:
-                expert_obs, expert_act = self._sample("expert", self.density_batch_size)
-                ade = adversarial_density_term(
-                    self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples, generator
-                )
-                self._optimizer_step(expert_optimizer, self.ade_weight * ade)
-            sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
-            sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
-            sums += th.stack([expert_elbo, ade.detach(), sub_elbo])
+            sums += self._density_step(expert_optimizer, suboptimal_optimizer)
             if step % self.density_log_interval == 0 or step == self.density_steps:
                 n = (step - 1) % self.density_log_interval + 1
                 means = (sums / n).tolist()
@@ -381,6 +382,32 @@ class ADR(BaseAlgorithm):
         self.suboptimal_density.eval()
         self.density_trained = True
         self.density_weights = None
+
+    def _density_step(self, expert_optimizer: th.optim.Optimizer, suboptimal_optimizer: th.optim.Optimizer):
+        """One step of each estimator; returns (expert ELBO loss, ADE term, sub-optimal ELBO loss), on device."""
+        generator = self._generator
+        expert_obs, expert_act = self._sample("expert", self.density_batch_size)
+        sub_obs, sub_act = self._sample("suboptimal", self.density_batch_size)
+        with self._density_autocast():
+            expert_loss = self.expert_density.elbo_loss(expert_obs, expert_act, generator)
+        expert_elbo = self._optimizer_step(expert_optimizer, expert_loss)
+        ade = th.zeros((), device=self.device)
+        if self.ade_weight > 0:
+            expert_obs, expert_act = self._sample("expert", self.density_batch_size)
+            with self._density_autocast():
+                ade = adversarial_density_term(
+                    self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples, generator
+                )
+            self._optimizer_step(expert_optimizer, self.ade_weight * ade)
+        with self._density_autocast():
+            sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
+        sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
+        return th.stack([expert_elbo, ade.detach(), sub_elbo])
+
+    def _density_autocast(self) -> th.autocast:
+        """bfloat16 autocast of the estimators' matmuls when ``density_precision="bfloat16"`` (else a no-op)."""
+        enabled = self.density_precision == "bfloat16"
+        return th.autocast(device_type=self.device.type, dtype=th.bfloat16, enabled=enabled)
 
     @staticmethod
     def _optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> th.Tensor:
@@ -429,13 +456,30 @@ class ADR(BaseAlgorithm):
         self.density_weights = weights
         return weights
 
+    def set_density_weights(self, weights: th.Tensor | np.ndarray) -> None:
+        """Use precomputed weights ``W`` for all of D (D^ rows, then D* rows), e.g. shared between runs that
+        use the same estimators; ``learn`` then skips phase 2.
+
+        :param weights: ``(len(D),)`` finite values, as returned by :meth:`compute_density_weights`
+        """
+        if not self._has_tensors():
+            self._training_tensors()
+        weights = th.as_tensor(weights, dtype=th.float32, device=self.device).reshape(-1)
+        expected = self._n_suboptimal + self._n_expert
+        if weights.shape != (expected,):
+            raise ValueError(f"density weights have shape {tuple(weights.shape)}, expected ({expected},) = len(D).")
+        if not th.isfinite(weights).all():
+            raise ValueError("density weights contain NaN or inf: recompute them with compute_density_weights().")
+        self.density_weights = weights
+
     def density_weight(self, observations: th.Tensor | np.ndarray, actions: th.Tensor | np.ndarray) -> th.Tensor:
         """``W(s, a) = log P^(a|s) - log P*(a|s)`` for flat observations and actions (importance-sampled)."""
         obs = th.as_tensor(observations, dtype=th.float32, device=self.device)
         act = th.as_tensor(actions, dtype=th.float32, device=self.device)
         samples, generator = self.n_importance_samples, self._generator
-        log_suboptimal = chunked_log_density(self.suboptimal_density, obs, act, samples, generator=generator)
-        log_expert = chunked_log_density(self.expert_density, obs, act, samples, generator=generator)
+        with self._density_autocast():
+            log_suboptimal = chunked_log_density(self.suboptimal_density, obs, act, samples, generator=generator)
+            log_expert = chunked_log_density(self.expert_density, obs, act, samples, generator=generator)
         return log_suboptimal - log_expert
 
     def _log_weight_statistics(self, weights: th.Tensor) -> None:
@@ -495,10 +539,17 @@ class ADR(BaseAlgorithm):
         """Per-sample loss coefficients for all of D, and W (``None`` when the objective has none)."""
         n_all = self._n_suboptimal + self._n_expert
         weights = None
+        if self.density_weights is not None and self.density_weights.shape != (n_all,):
+            warnings.warn(
+                f"The saved density weights are for {len(self.density_weights)} samples, D has {n_all}: recomputing."
+            )
+            self.density_weights = None
         if self.objective not in ("unweighted", "max_expert_density"):
             weights = self.density_weights if self.density_weights is not None else self.compute_density_weights()
             self._log_weight_statistics(weights)
         coefficients = sample_coefficients(self.objective, weights, n_all, self.weight_temperature, self.max_weight)
+        if self.objective == "density_ratio":
+            self.logger.record("density/effective_sample_fraction", effective_sample_fraction(coefficients))
         return coefficients.to(self.device), weights
 
     def _policy_updates(
@@ -517,6 +568,7 @@ class ADR(BaseAlgorithm):
         low = self._n_suboptimal if part == "expert" else 0
         high = self._n_suboptimal + self._n_expert
         sums = th.zeros(3, device=self.device)
+        negative_fraction = None if weights is None else (weights < 0).float()
         self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
         self._update_learning_rate(optimizer)
         interval_start, interval_updates = time.time(), 0
@@ -535,11 +587,11 @@ class ADR(BaseAlgorithm):
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            if weights is not None:
+            sums[0] += loss.detach()
+            if weights is not None:  # on-device sums, read back only at log intervals
                 batch_weights = weights[index]
-                sums += th.stack([loss.detach(), batch_weights.mean(), (batch_weights < 0).float().mean()])
-            else:
-                sums[0] += loss.detach()
+                sums[1] += batch_weights.mean()
+                sums[2] += negative_fraction[index].mean()
             self.num_timesteps += 1
             self._n_updates += 1
             interval_updates += 1
@@ -643,6 +695,8 @@ class ADR(BaseAlgorithm):
         """Load parameters from a dict (``get_parameters``) or from a file saved by ``save``."""
         if not isinstance(load_path_or_dict, dict):
             load_path_or_dict = serialization.read_parameters(load_path_or_dict, device=device)
+        if "expert_density" in load_path_or_dict and "suboptimal_density" in load_path_or_dict:
+            self.density_trained = True  # trained estimators come with the parameters
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
         self.density_weights = None
 

@@ -127,13 +127,14 @@ class VAE(nn.Module):
     def posterior(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Mean and log std of ``q(z|s,a)`` and the auxiliary loss (0 for a VAE). ``obs`` is normalised."""
         hidden = self.encoder(th.cat([obs, actions], dim=-1))
-        log_std = self.log_std_head(hidden).clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return self.mean_head(hidden), log_std, hidden.new_zeros(())
+        log_std = self.log_std_head(hidden).float().clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean_head(hidden).float(), log_std, hidden.new_zeros((), dtype=th.float32)
 
     def decode(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
         """Decoded action for normalised ``obs`` ``(N, obs_dim)`` and latents ``(..., N, latent)``."""
         obs = obs.expand(*latents.shape[:-1], obs.shape[-1])
-        out = th.tanh(self.decoder(th.cat([obs, latents], dim=-1)))
+        # .float(): under bfloat16 autocast only the matmuls run in bfloat16; the log-density math stays float32
+        out = th.tanh(self.decoder(th.cat([obs, latents], dim=-1)).float())
         return out * self.action_scale + self.action_bias
 
     def elbo_loss(
@@ -218,8 +219,8 @@ class VQVAE(VAE):
 
     def posterior(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         quantized, vq_loss = self.quantize(self.encoder(th.cat([obs, actions], dim=-1)))
-        log_std = self.log_std_head(quantized).clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return self.mean_head(quantized), log_std, vq_loss
+        log_std = self.log_std_head(quantized).float().clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mean_head(quantized).float(), log_std, vq_loss.float()
 
     def config(self) -> dict[str, Any]:
         return {**super().config(), "codebook_size": self.codebook_size, "straight_through": self.straight_through}
@@ -250,14 +251,13 @@ def adversarial_density_term(
     log-density is capped at 30 before ``exp`` (where sigmoid is already exactly 1) so no inf enters the graph.
     """
 
-    def squashed_density(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        log_p = estimator.log_density(obs, actions, n_samples, generator)
-        return th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
-
-    return (
-        squashed_density(suboptimal_obs, suboptimal_actions).mean()
-        - squashed_density(expert_obs, expert_actions).mean()
+    # One pass over both batches (one 2B-row matmul per layer beats two B-row ones); per-sample, so the same math.
+    log_p = estimator.log_density(
+        th.cat([suboptimal_obs, expert_obs]), th.cat([suboptimal_actions, expert_actions]), n_samples, generator
     )
+    squashed = th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
+    n_suboptimal = len(suboptimal_obs)
+    return squashed[:n_suboptimal].mean() - squashed[n_suboptimal:].mean()
 
 
 @th.no_grad()
@@ -266,7 +266,7 @@ def chunked_log_density(
     observations: th.Tensor,
     actions: th.Tensor,
     n_samples: int = 1,
-    chunk_size: int = 65_536,
+    chunk_size: int = 4096,
     generator: th.Generator | None = None,
 ) -> th.Tensor:
     """``log p(a|s)`` for a whole dataset, in chunks, without gradients."""

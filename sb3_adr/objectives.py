@@ -8,7 +8,8 @@ Sign analysis (docs/algorithm.md): taken literally, ``"weighted"`` descends on s
 the sub-optimal density explains better) and *ascends* on expert-like samples (``W < 0``); ``"upper_bound"``
 is plain BC on the batch scaled by the batch-mean weight, which turns into ascent when that mean is negative.
 ``"density_ratio"`` does what the paper says it wants: it weights each sample by
-``(P*/P^)^tau = exp(-tau * W)`` (capped, then normalised to mean 1 over D), so expert-like samples count more.
+``exp(-tau * W / std(W))`` (a tempered density ratio ``P*/P^``; capped, then normalised to mean 1 over D), so
+expert-like samples count more.
 """
 
 from __future__ import annotations
@@ -57,14 +58,24 @@ LOSSES = {
 
 
 def density_ratio_weights(density_weight: th.Tensor, temperature: float = 1.0, max_weight: float = 100.0) -> th.Tensor:
-    """``exp(-temperature * W)`` capped at ``max_weight``, normalised to mean 1 over the given samples.
+    """``exp(-temperature * W / std(W))``, capped at ``max_weight``, normalised to mean 1 over the given samples.
 
-    The cap is applied to the exponent (``min(-tau W, log max_weight)``), so no overflow is possible; the
-    normalisation keeps the loss on BC's scale whatever the spread of ``W``.
+    ``W`` is divided by its standard deviation over D first, so ``temperature`` is unit-free: the log-densities'
+    scale depends on the data's dimension and the estimators' fit (W spans tens of nats on Hopper), and a raw
+    ``exp(-W)`` puts nearly all the weight on a handful of samples. The cap is applied to the exponent
+    (``min(-tau W / std, log max_weight)``), so no overflow is possible; the normalisation keeps the loss on BC's
+    scale.
     """
-    exponent = (-temperature * density_weight).clamp(max=math.log(max_weight))
+    scale = density_weight.std() if density_weight.numel() > 1 else density_weight.new_ones(())
+    standardized = (density_weight - density_weight.mean()) / scale.clamp(min=1e-8)
+    exponent = (-temperature * standardized).clamp(max=math.log(max_weight))
     weights = th.exp(exponent - exponent.max())
     return weights / weights.mean()
+
+
+def effective_sample_fraction(weights: th.Tensor) -> float:
+    """Kish's effective sample size of ``weights`` as a fraction of their number (1 = uniform)."""
+    return float(weights.sum() ** 2 / (len(weights) * (weights**2).sum()))
 
 
 def sample_coefficients(

@@ -81,7 +81,10 @@ class ADRPolicy(BasePolicy):
         self.register_buffer("action_bias", (high + low) / 2.0)
         self.register_buffer("obs_mean", th.zeros(obs_dim))
         self.register_buffer("obs_std", th.ones(obs_dim))
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        optimizer_kwargs = dict(self.optimizer_kwargs)
+        if self.optimizer_class is th.optim.Adam:
+            optimizer_kwargs.setdefault("fused", True)  # one kernel per step instead of ~10 per tensor: same update
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **optimizer_kwargs)
 
     def set_observation_statistics(self, mean: Any, std: Any) -> None:
         """Normalise observations with these statistics (those of D)."""

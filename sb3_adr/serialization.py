@@ -34,6 +34,9 @@ MODEL_FORMAT = "sb3-adr-model/1"
 DENSITY_FORMAT = "sb3-adr-density/1"
 OPTIMIZERS = {"Adam": th.optim.Adam, "AdamW": th.optim.AdamW, "SGD": th.optim.SGD, "RMSprop": th.optim.RMSprop}
 MODULES = ("policy", "policy.optimizer", "expert_density", "suboptimal_density")
+REQUIRED_MODULES = ("policy", "policy.optimizer")  # the estimators are saved once trained
+GENERATOR_MEMBER = "generator.pth"  # the model's RNG state, so a loaded model continues exactly
+WEIGHTS_MEMBER = "density_weights.pth"  # W for all of D: one importance-sampled draw, kept so learning continues on it
 HYPERPARAMETERS = (
     "dataset",
     "demonstrations",
@@ -53,6 +56,7 @@ HYPERPARAMETERS = (
     "max_weight",
     "policy_data",
     "density_log_interval",
+    "density_precision",
     "download",
     "tensorboard_log",
     "verbose",
@@ -178,7 +182,11 @@ def save_model(model: ADR, path: str | Path) -> None:
     """Write the model zip atomically."""
     path = _zip_path(path)
     data = json.dumps(model_data(model), indent=2)
-    members = {f"{name}.pth": _tensor_bytes(module.state_dict()) for name, module in _modules(model).items()}
+    modules = _modules(model)
+    members = {f"{name}.pth": _tensor_bytes(modules[name].state_dict()) for name in model._get_torch_save_params()[0]}
+    members[GENERATOR_MEMBER] = _tensor_bytes(model._generator.get_state())
+    if model.density_weights is not None:
+        members[WEIGHTS_MEMBER] = _tensor_bytes(model.density_weights.cpu())
 
     def write(file: IO[bytes]) -> None:
         with zipfile.ZipFile(file, "w", compression=zipfile.ZIP_DEFLATED) as archive:
@@ -234,18 +242,25 @@ def read_parameters(path: str | Path | IO[bytes], device: th.device | str = "cpu
     with archive:
         name = str(path)
         read_data(archive, name)
-        params = {}
-        for module in MODULES:
-            try:
-                content = archive.read(f"{module}.pth")
-                params[module] = th.load(io.BytesIO(content), map_location=device, weights_only=True)
-            except KeyError as error:
-                raise ModelFileError(f"{name} is not a complete ADR model file: {module}.pth is missing.") from error
-            except Exception as error:  # truncated member, or a pickle that weights_only refuses
-                raise ModelFileError(
-                    f"{name}: cannot read {module}.pth safely ({type(error).__name__}: {str(error)[:300]})."
-                ) from error
-    return params
+        members = set(archive.namelist())
+        missing = [module for module in REQUIRED_MODULES if f"{module}.pth" not in members]
+        if missing:
+            raise ModelFileError(f"{name} is not a complete ADR model file: {missing[0]}.pth is missing.")
+        return {
+            module: _load_member(archive, f"{module}.pth", name, device)
+            for module in MODULES
+            if f"{module}.pth" in members
+        }
+
+
+def _load_member(archive: zipfile.ZipFile, member: str, name: str, device: Any) -> Any:
+    """One tensor member, read with ``weights_only=True`` (no code from the file can run)."""
+    try:
+        return th.load(io.BytesIO(archive.read(member)), map_location=device, weights_only=True)
+    except Exception as error:  # truncated member, or a pickle that weights_only refuses
+        raise ModelFileError(
+            f"{name}: cannot read {member} safely ({type(error).__name__}: {str(error)[:300]})."
+        ) from error
 
 
 def load_model(
@@ -257,6 +272,11 @@ def load_model(
     archive = _open_archive(path)
     with archive:
         data = read_data(archive, str(path))
+        names = archive.namelist()
+        generator_state = (
+            _load_member(archive, GENERATOR_MEMBER, str(path), "cpu") if GENERATOR_MEMBER in names else None
+        )
+        weights = _load_member(archive, WEIGHTS_MEMBER, str(path), "cpu") if WEIGHTS_MEMBER in names else None
     params = read_parameters(path, device=get_device(device))
     try:
         spaces = {key: deserialize_space(value) for key, value in data["spaces"].items()}
@@ -292,6 +312,13 @@ def load_model(
         setattr(model, name, value)
     model._setup_model()
     model.set_parameters(params, exact_match=True, device=device)
+    if isinstance(weights, th.Tensor):
+        model.density_weights = weights.to(model.device)
+    if generator_state is not None:
+        try:
+            model._generator.set_state(generator_state)
+        except (RuntimeError, TypeError):  # saved on another device type: keep the freshly seeded generator
+            warnings.warn("The saved random-generator state is for another device; training continues reseeded.")
     return model
 
 

@@ -80,19 +80,9 @@ def kitchen_id(minari_root):
 @pytest.fixture(scope="session")
 def target_reach_ids(minari_root):
     """TargetReach: D^ = 10 expert + 40 random episodes; demonstrations = 20 expert episodes."""
-    from sb3_adr.datasets.rollout import collect_episodes
-    from sb3_adr.datasets.writer import dataset_exists, write_dataset
-    from sb3_adr.envs import TARGET_REACH_ID, TargetReachEnv
+    from sb3_adr.datasets.synthetic import make_target_reach_datasets
 
-    ref = (-37.0, -8.0)
-    if not dataset_exists("test/reach/mixed-v0"):
-        expert = collect_episodes(TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=10, seed=0)
-        noise = collect_episodes(TARGET_REACH_ID, None, n_episodes=40, seed=1)
-        write_dataset(
-            "test/reach/mixed-v0", expert + noise, env_id=TARGET_REACH_ID, ref_min_score=ref[0], ref_max_score=ref[1]
-        )
-    _make("test/reach/expert-v0", TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=20, seed=2, ref=ref)
-    return "test/reach/mixed-v0", "test/reach/expert-v0"
+    return make_target_reach_datasets("test/reach")
 
 
 SMALL = dict(density_steps=50, density_kwargs={"hidden_dim": 32}, density_log_interval=25, seed=0, device="cpu")

@@ -230,3 +230,34 @@ def test_non_finite_policy_loss_stops_training_with_the_step(hopper_ids):
         model.policy.mlp[0].weight.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match=r"policy training at step 10"):
         model.learn(10, log_interval=10)
+
+
+def test_a_loaded_model_continues_exactly_like_the_original(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip")
+    small_model.learn(10, reset_num_timesteps=False)
+    loaded.learn(10, reset_num_timesteps=False)
+    for a, b in zip(small_model.policy.state_dict().values(), loaded.policy.state_dict().values()):
+        assert th.equal(a, b)
+
+
+def test_set_density_weights_skips_phase_two_and_checks_its_input(small_model):
+    n = small_model._n_suboptimal + small_model._n_expert
+    small_model.set_density_weights(np.ones(n))
+    small_model.learn(5)
+    assert th.equal(small_model.density_weights, th.ones(n))
+    with pytest.raises(ValueError, match=r"expected \(\d+,\) = len\(D\)"):
+        small_model.set_density_weights(np.ones(n + 1))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        small_model.set_density_weights(np.full(n, np.nan))
+
+
+def test_bc_models_are_saved_without_untrained_estimators(hopper_ids, tmp_path):
+    model = make(hopper_ids, objective="unweighted", density_kwargs={"hidden_dim": 256})
+    model.learn(5)
+    model.save(tmp_path / "bc.zip")
+    with zipfile.ZipFile(tmp_path / "bc.zip") as archive:
+        assert "expert_density.pth" not in archive.namelist()
+    loaded = ADR.load(tmp_path / "bc.zip")
+    assert not loaded.density_trained
+    np.testing.assert_allclose(loaded.predict(np.zeros(11))[0], model.predict(np.zeros(11))[0], rtol=1e-5, atol=1e-6)

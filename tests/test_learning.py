@@ -1,16 +1,18 @@
 """Learning on a synthetic task with a known expert (TargetReach: head straight for the target).
 
-D^ = 10 expert + 40 uniformly random episodes; D* = the 5 best of 20 expert episodes. Measured here (seed 0,
-1000 estimator steps, 2000 policy updates; mean return over 20 episodes; random policy about -37, expert -8):
-BC on D* -10.5, ``density_ratio`` -25.8, ``max_expert_density`` -25.3, BC on D (``unweighted``) -40.2,
-``upper_bound`` -41.3, ``weighted`` -73.3. So on this task the sign-consistent ``density_ratio`` beats BC on D
-clearly, ``upper_bound`` is BC on D with a rescaled step (no better), and the literal ``weighted`` objective is far
-worse than BC on D: it ascends on the expert-like samples (W < 0), as the sign analysis predicts.
+D^ = 10 expert + 40 uniformly random episodes; D* = the 5 best of 20 expert episodes. Measured with exactly these
+settings (seed 0, 1000 estimator steps, 2000 policy updates; mean return over the same 50 seeded episodes; the
+expert scores -4.5): BC on D* -11.3, ``max_expert_density`` -24.8, ``density_ratio`` -26.9, BC on D
+(``unweighted``) -42.0, ``upper_bound`` -44.8, ``weighted`` -66.8 (script: docs/algorithm.md). On this task the
+sign-consistent ``density_ratio`` beats BC on D clearly; ``upper_bound`` is BC on D with a rescaled step (no
+better); the literal ``weighted`` objective is far worse than BC on D: it ascends on the expert-like samples
+(W < 0), as the sign analysis predicts. The test asserts the two robust facts.
 """
 
 import gymnasium as gym
 import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_adr import ADR
 from sb3_adr.envs import TARGET_REACH_ID
@@ -46,7 +48,14 @@ def score(target_reach_ids, density_path, **kwargs):
         **kwargs,
     )
     model.learn(2000, log_interval=10**6)
-    mean_return, _ = evaluate_policy(model, gym.make(TARGET_REACH_ID), n_eval_episodes=20)
+    return seeded_return(model)
+
+
+def seeded_return(model, n_episodes=50):
+    """Mean return over the same 50 start states for every model (targets are random per episode)."""
+    env = DummyVecEnv([lambda: gym.make(TARGET_REACH_ID)])
+    env.seed(123)
+    mean_return, _ = evaluate_policy(model, env, n_eval_episodes=n_episodes)
     return mean_return
 
 

@@ -1,11 +1,13 @@
 """Objectives: the paper's formulas, and which way each one moves the policy (the sign analysis)."""
 
+import numpy as np
 import pytest
 import torch as th
 
 from sb3_adr.objectives import (
     check_objective,
     density_ratio_weights,
+    effective_sample_fraction,
     sample_coefficients,
     upper_bound_loss,
     weighted_loss,
@@ -55,9 +57,18 @@ def test_density_ratio_always_descends_and_favours_expert_like_samples():
 
 
 def test_density_ratio_caps_weights_without_overflow():
-    weights = density_ratio_weights(th.tensor([-1e6, 0.0, 1e6]), temperature=1.0, max_weight=100.0)
+    weights = density_ratio_weights(th.tensor([-1e6, 0.0, 1e6]), temperature=1e6, max_weight=100.0)
     assert th.isfinite(weights).all()
     assert weights[0] / weights[1] == pytest.approx(100.0, rel=1e-4)
+
+
+def test_density_ratio_temperature_is_in_units_of_the_spread_of_w():
+    density_weight = th.tensor([-3.0, -1.0, 0.5, 4.0])
+    np.testing.assert_allclose(
+        density_ratio_weights(density_weight), density_ratio_weights(density_weight * 50.0), rtol=1e-5
+    )
+    assert effective_sample_fraction(th.ones(10)) == pytest.approx(1.0)
+    assert effective_sample_fraction(th.tensor([1.0, 0.0, 0.0, 0.0])) == pytest.approx(0.25)
 
 
 def test_coefficients_per_objective():

@@ -291,3 +291,45 @@ def make_synthetic_datasets(
             progress=progress,
         )
     return ids
+
+
+TARGET_REACH_REFERENCE = (-58.8, -4.5)  # about a random policy's and the expert's mean return (50 seeded episodes)
+
+
+def make_target_reach_datasets(prefix: str = "synthetic/reach", force: bool = False) -> tuple[str, str]:
+    """The TargetReach task with a known expert (``sb3_adr.envs.TargetReachEnv``), for learning checks.
+
+    ``<prefix>/mixed-v0`` (D^) = 10 expert + 40 uniformly random episodes; ``<prefix>/expert-v0`` = 20 expert
+    episodes. Existing ids are kept unless ``force``.
+
+    :return: (dataset id, demonstrations id)
+    """
+    from sb3_adr.datasets.writer import dataset_exists
+    from sb3_adr.envs import TARGET_REACH_ID, TargetReachEnv
+
+    mixed, expert = f"{prefix}/mixed-v0", f"{prefix}/expert-v0"
+    low, high = TARGET_REACH_REFERENCE
+    if force or not dataset_exists(mixed):
+        episodes = collect_episodes(TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=10, seed=0)
+        episodes += collect_episodes(TARGET_REACH_ID, None, n_episodes=40, seed=1)
+        write_dataset(
+            mixed,
+            episodes,
+            env_id=TARGET_REACH_ID,
+            ref_min_score=low,
+            ref_max_score=high,
+            force=force,
+            description="TargetReach: 10 expert + 40 uniformly random episodes (synthetic).",
+        )
+    if force or not dataset_exists(expert):
+        episodes = collect_episodes(TARGET_REACH_ID, TargetReachEnv.expert_action, n_episodes=20, seed=2)
+        write_dataset(
+            expert,
+            episodes,
+            env_id=TARGET_REACH_ID,
+            ref_min_score=low,
+            ref_max_score=high,
+            force=force,
+            description="TargetReach: 20 expert episodes (synthetic).",
+        )
+    return mixed, expert

@@ -1,0 +1,411 @@
+"""Benchmark configuration: task lists, profiles and algorithms read from ``benchmarks/configs/*.yaml``, and the
+plan of runs they imply.
+
+The YAML files are the single place where tasks, budgets and algorithms are defined, so that changing what runs
+never needs a code change. Everything here is plain data (frozen dataclasses): jobs are pickled to process-pool
+and Ray workers, and a run's settings are hashed so that a rerun can tell a finished run from a different one.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+# Files of the config folder that are not task lists.
+NON_SUITE_FILES = {"profiles.yaml", "algorithms.yaml", "published.yaml"}
+# Objectives that do not use the density estimators (sb3_adr.objectives.needs_density, without importing torch).
+_OBJECTIVES_WITHOUT_DENSITY = {"unweighted"}
+
+
+class ConfigError(ValueError):
+    """A malformed or inconsistent benchmark configuration, or a selection that matches nothing."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task of one source: the data (D^ and the dataset D* comes from) and how it is scored.
+
+    :param name: task name, e.g. ``"hopper-medium"``
+    :param suite: the task list it comes from (the YAML file's ``suite``)
+    :param source: which ids these are (``local``, ``minari``, ``embedded``, ``synthetic``, ...)
+    :param env_id: Gymnasium env id (fallback when the dataset records no env)
+    :param dataset: D^, a Minari id (``None`` when unavailable)
+    :param demonstrations: the dataset whose top ``n_demos`` episodes are D*
+    :param n_demos: number of demonstration episodes
+    :param domain: ``gym_mujoco``, ``adroit`` or ``kitchen``
+    :param paper_objective: the objective behind the paper's published ADR number
+    :param success_rate: also record the success rate (Adroit)
+    :param reference: (random, expert) returns for the normalised score; ``None``: from the dataset
+    :param unavailable: why the task cannot run with this source (``None`` when it can)
+    :param maker: ``"embedded"`` / ``"synthetic"``: the sb3_adr.datasets maker that creates missing datasets
+    :param hint: how to get a missing dataset (``{env_id}`` and ``{dataset_id}`` filled in)
+    """
+
+    name: str
+    suite: str
+    source: str
+    env_id: str
+    dataset: str | None
+    demonstrations: str | None
+    n_demos: int
+    domain: str
+    paper_objective: str = "upper_bound"
+    success_rate: bool = False
+    reference: tuple[float, float] | None = None
+    unavailable: str | None = None
+    maker: str | None = None
+    hint: str | None = None
+
+    @property
+    def dataset_ids(self) -> tuple[str, ...]:
+        """The distinct dataset ids this task reads."""
+        ids = [self.dataset, self.demonstrations]
+        return tuple(dict.fromkeys(i for i in ids if i is not None))
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """An algorithm of the benchmark: an ADR configuration (objective, lambda, which data trains the policy).
+
+    :param name: the name written to runs.jsonl
+    :param label: readable name for the report
+    :param role: ``adr``, ``baseline`` or ``ablation``
+    :param objective: ADR ``objective``
+    :param ade_weight: ADR ``ade_weight`` (lambda)
+    :param policy_data: ADR ``policy_data``
+    :param same_as: another algorithm that computes exactly this one (run once, under that name)
+    """
+
+    name: str
+    label: str
+    role: str
+    objective: str = "upper_bound"
+    ade_weight: float = 1.0
+    policy_data: str = "all"
+    same_as: str | None = None
+
+    @property
+    def needs_density(self) -> bool:
+        return self.objective not in _OBJECTIVES_WITHOUT_DENSITY
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A budget (DESIGN.md section 4's protocol with these numbers) and the default selection it runs."""
+
+    name: str
+    description: str
+    source: str
+    tasks: tuple[str, ...]
+    algorithms: tuple[str, ...]
+    seeds: tuple[int, ...]
+    density_steps: int
+    updates: int
+    eval_every: int
+    eval_episodes: int
+    final_window: int
+    batch_size: int
+    learning_rate: float
+    density_estimator: str
+    density_learning_rate: float
+    density_batch_size: int
+    n_importance_samples: int
+    log_interval: int
+    density_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def budget(self) -> dict[str, Any]:
+        """The numbers that define a run's training and evaluation (hashed into the run's settings)."""
+        data = asdict(self)
+        for key in ("name", "description", "source", "tasks", "algorithms", "seeds", "log_interval"):
+            data.pop(key)
+        return data
+
+
+@dataclass
+class Config:
+    """Everything read from the config folder."""
+
+    tasks: dict[tuple[str, str], Task]
+    suites: dict[str, list[str]]
+    profiles: dict[str, Profile]
+    algorithms: dict[str, Algorithm]
+    published: dict[str, Any]
+
+    @property
+    def sources(self) -> list[str]:
+        return sorted({source for _, source in self.tasks})
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML ({error}).") from error
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level.")
+    return data
+
+
+def _parse_task(name: str, raw: dict[str, Any], suite: dict[str, Any], path: Path) -> list[Task]:
+    """Tasks of one YAML entry, one per source listed in it."""
+    merged = {**suite.get("defaults", {}), **raw}
+    common = {key: merged[key] for key in ("n_demos", "domain", "env_id") if key in merged}
+    missing = {"n_demos", "domain", "env_id"} - set(common)
+    if missing:
+        raise ConfigError(f"{path}: task {name!r} lacks {sorted(missing)} (set them on the task or in defaults).")
+    sources = [key for key, value in raw.items() if isinstance(value, dict)]
+    if not sources:
+        raise ConfigError(f"{path}: task {name!r} has no source (e.g. `local: {{dataset: ..., demonstrations: ...}}`).")
+    reference = merged.get("reference")
+    tasks = []
+    for source in sources:
+        ids = raw[source]
+        unavailable = ids.get("unavailable")
+        if unavailable is None and not {"dataset", "demonstrations"} <= set(ids):
+            raise ConfigError(f"{path}: task {name!r}, source {source!r} needs `dataset` and `demonstrations`.")
+        tasks.append(
+            Task(
+                name=name,
+                suite=suite["suite"],
+                source=source,
+                env_id=str(common["env_id"]),
+                dataset=ids.get("dataset"),
+                demonstrations=ids.get("demonstrations"),
+                n_demos=int(common["n_demos"]),
+                domain=str(common["domain"]),
+                paper_objective=str(merged.get("paper_objective", "upper_bound")),
+                success_rate=bool(merged.get("success_rate", False)),
+                reference=None if reference is None else (float(reference[0]), float(reference[1])),
+                unavailable=unavailable,
+                maker=suite.get("maker"),
+                hint=suite.get("hints", {}).get(source),
+            )
+        )
+    return tasks
+
+
+def _read_suites(paths: list[Path]) -> tuple[dict[tuple[str, str], Task], dict[str, list[str]]]:
+    tasks: dict[tuple[str, str], Task] = {}
+    suites: dict[str, list[str]] = {}
+    for path in paths:
+        suite = _read_yaml(path)
+        if "suite" not in suite or not isinstance(suite.get("tasks"), dict):
+            raise ConfigError(f"{path}: a task list needs `suite: NAME` and a `tasks:` mapping.")
+        names = suites.setdefault(str(suite["suite"]), [])
+        for name, raw in suite["tasks"].items():
+            for task in _parse_task(str(name), raw, suite, path):
+                key = (task.name, task.source)
+                if key in tasks:
+                    raise ConfigError(f"{path}: task {task.name!r} is defined twice for source {task.source!r}.")
+                tasks[key] = task
+            if name not in names:
+                names.append(str(name))
+    return tasks, suites
+
+
+def _read_profiles(path: Path) -> dict[str, Profile]:
+    data = _read_yaml(path)
+    defaults = data.get("defaults", {})
+    profiles = {}
+    for name, raw in data.get("profiles", {}).items():
+        merged = {**defaults, **raw}
+        try:
+            profiles[name] = Profile(
+                name=name,
+                description=" ".join(str(merged.get("description", "")).split()),
+                source=str(merged["source"]),
+                tasks=tuple(merged["tasks"]),
+                algorithms=tuple(merged["algorithms"]),
+                seeds=tuple(int(seed) for seed in merged["seeds"]),
+                density_steps=int(merged["density_steps"]),
+                updates=int(merged["updates"]),
+                eval_every=int(merged["eval_every"]),
+                eval_episodes=int(merged["eval_episodes"]),
+                final_window=int(merged["final_window"]),
+                batch_size=int(merged["batch_size"]),
+                learning_rate=float(merged["learning_rate"]),
+                density_estimator=str(merged["density_estimator"]),
+                density_learning_rate=float(merged["density_learning_rate"]),
+                density_batch_size=int(merged["density_batch_size"]),
+                n_importance_samples=int(merged["n_importance_samples"]),
+                log_interval=int(merged["log_interval"]),
+                density_kwargs=dict(merged.get("density_kwargs") or {}),
+            )
+        except KeyError as error:
+            raise ConfigError(f"{path}: profile {name!r} lacks {error.args[0]!r}.") from error
+        if profiles[name].updates % profiles[name].eval_every:
+            raise ConfigError(f"{path}: profile {name!r}: updates must be a multiple of eval_every.")
+    return profiles
+
+
+def _read_algorithms(path: Path) -> dict[str, Algorithm]:
+    algorithms = {}
+    for name, raw in _read_yaml(path).items():
+        algorithms[name] = Algorithm(
+            name=name,
+            label=str(raw.get("label", name)),
+            role=str(raw.get("role", "baseline")),
+            objective=str(raw.get("objective", "upper_bound")),
+            ade_weight=float(raw.get("ade_weight", 1.0)),
+            policy_data=str(raw.get("policy_data", "all")),
+            same_as=raw.get("same_as"),
+        )
+    for algorithm in algorithms.values():
+        if algorithm.same_as is not None and algorithm.same_as not in algorithms:
+            raise ConfigError(f"{path}: {algorithm.name}.same_as names an unknown algorithm {algorithm.same_as!r}.")
+    return algorithms
+
+
+def load_config(config_dir: str | Path = CONFIG_DIR, extra_suites: list[str | Path] | tuple = ()) -> Config:
+    """Read every task list, the profiles, the algorithms and the published numbers.
+
+    :param config_dir: folder with ``profiles.yaml``, ``algorithms.yaml``, ``published.yaml`` and task lists
+    :param extra_suites: more task-list files (e.g. a user's own datasets)
+    """
+    config_dir = Path(config_dir)
+    suite_paths = sorted(p for p in config_dir.glob("*.yaml") if p.name not in NON_SUITE_FILES)
+    suite_paths += [Path(p) for p in extra_suites]
+    tasks, suites = _read_suites(suite_paths)
+    published_path = config_dir / "published.yaml"
+    config = Config(
+        tasks=tasks,
+        suites=suites,
+        profiles=_read_profiles(config_dir / "profiles.yaml"),
+        algorithms=_read_algorithms(config_dir / "algorithms.yaml"),
+        published=_read_yaml(published_path) if published_path.exists() else {},
+    )
+    for profile in config.profiles.values():
+        unknown = sorted(set(profile.algorithms) - set(config.algorithms))
+        if unknown:
+            raise ConfigError(f"profile {profile.name!r} names unknown algorithms {unknown}.")
+    return config
+
+
+# ------------------------------------------------------------------------------------------------ selection
+def select_tasks(config: Config, source: str, patterns: list[str] | tuple[str, ...]) -> list[Task]:
+    """Tasks of ``source`` whose name, or whose suite's name, matches one of the glob patterns (config order)."""
+    if source not in config.sources:
+        raise ConfigError(f"Unknown --source {source!r}: the task lists define {config.sources}.")
+    selected: list[Task] = []
+    for pattern in patterns:
+        matched = [
+            task
+            for (name, task_source), task in config.tasks.items()
+            if task_source == source and any(fnmatch.fnmatchcase(value, pattern) for value in (name, task.suite))
+        ]
+        if not matched:
+            names = sorted({name for name, task_source in config.tasks if task_source == source})
+            raise ConfigError(f"--tasks {pattern!r} matches no task of source {source!r}; its tasks are {names}.")
+        selected += [task for task in matched if task not in selected]
+    return selected
+
+
+def resolve_algorithms(config: Config, names: list[str] | tuple[str, ...]) -> list[Algorithm]:
+    """The algorithms to run: aliases (``same_as``) are replaced by what computes them, duplicates dropped."""
+    resolved: list[Algorithm] = []
+    for name in names:
+        if name not in config.algorithms:
+            raise ConfigError(f"Unknown algorithm {name!r}; choose from {sorted(config.algorithms)}.")
+        algorithm = config.algorithms[name]
+        if algorithm.same_as is not None:
+            algorithm = config.algorithms[algorithm.same_as]
+        if algorithm not in resolved:
+            resolved.append(algorithm)
+    return resolved
+
+
+# ------------------------------------------------------------------------------------------------ the plan
+@dataclass(frozen=True)
+class DensityJob:
+    """Train the two estimators of one (task, seed, lambda) once; every algorithm that needs them reuses them."""
+
+    key: str
+    task: Task
+    seed: int
+    ade_weight: float
+    profile: Profile
+    out_dir: str
+
+    @property
+    def path(self) -> Path:
+        return Path(self.out_dir) / "density" / f"{self.key}.pt"
+
+
+@dataclass(frozen=True)
+class RunJob:
+    """Train and evaluate one (profile, source, task, algorithm, seed)."""
+
+    key: str
+    task: Task
+    algorithm: Algorithm
+    seed: int
+    profile: Profile
+    out_dir: str
+    density: DensityJob | None
+    settings_hash: str
+    command: str = ""
+
+
+@dataclass
+class Plan:
+    runs: list[RunJob]
+    density_jobs: list[DensityJob]
+
+
+def run_key(profile: str, source: str, task: str, algorithm: str, seed: int) -> str:
+    """The identity of a run in runs.jsonl, and the name of its checkpoint and log folders."""
+    return f"{profile}__{source}__{task}__{algorithm}__s{seed}"
+
+
+def settings_hash(task: Task, algorithm: Algorithm, seed: int, profile: Profile) -> str:
+    """A short hash of everything that determines a run's numbers (data, algorithm, budget, seed)."""
+    settings = {
+        "task": [task.env_id, task.dataset, task.demonstrations, task.n_demos, task.reference],
+        "algorithm": [algorithm.objective, algorithm.ade_weight, algorithm.policy_data],
+        "seed": seed,
+        "budget": profile.budget(),
+    }
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def make_plan(
+    tasks: list[Task],
+    algorithms: list[Algorithm],
+    seeds: list[int] | tuple[int, ...],
+    profile: Profile,
+    out_dir: str | Path,
+    command: str = "",
+) -> Plan:
+    """Every run of the selection, in (task, seed, algorithm) order, and the density jobs they need."""
+    runs: list[RunJob] = []
+    density: dict[str, DensityJob] = {}
+    for task in tasks:
+        for seed in seeds:
+            for algorithm in algorithms:
+                density_job = None
+                if algorithm.needs_density:
+                    key = f"{profile.name}__{task.source}__{task.name}__ade{algorithm.ade_weight:g}__s{seed}"
+                    density_job = density.setdefault(
+                        key, DensityJob(key, task, seed, algorithm.ade_weight, profile, str(out_dir))
+                    )
+                runs.append(
+                    RunJob(
+                        key=run_key(profile.name, task.source, task.name, algorithm.name, seed),
+                        task=task,
+                        algorithm=algorithm,
+                        seed=seed,
+                        profile=profile,
+                        out_dir=str(out_dir),
+                        density=density_job,
+                        settings_hash=settings_hash(task, algorithm, seed, profile),
+                        command=command,
+                    )
+                )
+    return Plan(runs=runs, density_jobs=list(density.values()))

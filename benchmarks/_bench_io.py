@@ -1,0 +1,164 @@
+"""Files of a benchmark run: the append-only ``runs.jsonl``, atomic writes, checkpoints, the git commit, the machine.
+
+``runs.jsonl`` is the record of finished runs that reruns and ``report.py`` read. It is only ever appended to,
+with one ``os.write`` of one whole line on a file opened ``O_APPEND`` and then ``fsync``-ed, so a kill can at worst
+leave a truncated *last* line: readers skip it, and the next append starts on a fresh line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import subprocess
+import uuid
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------------------------ runs.jsonl
+def append_record(path: str | Path, record: dict[str, Any]) -> None:
+    """Append ``record`` as one JSON line, durably, without ever touching earlier lines.
+
+    If the file does not end with a newline (a line cut short by a kill), the new line starts with one, so the
+    broken fragment stays on its own line (which readers skip) and this record stays whole.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = (json.dumps(record, allow_nan=False) + "\n").encode()
+    fd = os.open(path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        size = os.fstat(fd).st_size
+        if size and os.pread(fd, 1, size - 1) != b"\n":
+            data = b"\n" + data
+        written = os.write(fd, data)
+        if written != len(data):  # a regular file takes the whole write unless the disk is full
+            raise OSError(f"short write to {path}: {written} of {len(data)} bytes (disk full?)")
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def read_records(path: str | Path) -> list[dict[str, Any]]:
+    """Every complete record of a runs.jsonl; unreadable lines (a truncated last line) are skipped with a warning."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = path.read_text(errors="replace").splitlines()
+    records = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            where = "its last line (cut short by a kill?)" if number == len(lines) else f"line {number}"
+            warnings.warn(f"{path}: skipping {where}: not a complete JSON record")
+            continue
+        if isinstance(record, dict):
+            records.append(record)
+    return records
+
+
+# ------------------------------------------------------------------------------------------------ atomic files
+def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:
+    """Call ``write(tmp)`` on a temporary path beside ``path``, fsync it, then rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        write(tmp)
+        _fsync_path(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def _fsync_path(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def write_checkpoint(folder: str | Path, step: int, write: Callable[[Path], None]) -> Path:
+    """Write a checkpoint as the folder ``step_<step>`` of ``folder``, all or nothing.
+
+    ``write(tmp_dir)`` fills a hidden temporary folder; once every file in it is fsync-ed, the folder is renamed
+    to ``step_<step>`` (one atomic rename), and older steps are deleted. A kill at any moment leaves either the
+    previous complete checkpoint or the new one.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".tmp_{uuid.uuid4().hex}"
+    tmp.mkdir()
+    try:
+        write(tmp)
+        for file in tmp.iterdir():
+            _fsync_path(file)
+        final = folder / f"step_{step:010d}"
+        if final.exists():
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    for old in folder.iterdir():
+        if old != final and (old.name.startswith("step_") or old.name.startswith(".tmp_")):
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_checkpoint(folder: str | Path) -> Path | None:
+    """The newest complete checkpoint folder (``step_*``), or ``None``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    steps = sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith("step_"))
+    return steps[-1] if steps else None
+
+
+# ------------------------------------------------------------------------------------------------ provenance
+def _git(*args: str) -> str | None:
+    try:
+        result = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=10, check=True)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return result.stdout.strip()
+
+
+def git_commit() -> str:
+    """``git rev-parse HEAD`` of this checkout, or ``"unknown"``."""
+    return _git("rev-parse", "HEAD") or "unknown"
+
+
+def git_dirty() -> bool | None:
+    """Whether tracked files differ from the commit (``None`` when git is not available)."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
+
+
+def machine() -> dict[str, Any]:
+    """Where the numbers were measured."""
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        usable = os.cpu_count()
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "nproc": usable,
+        "python": platform.python_version(),
+        "hostname": platform.node(),
+    }

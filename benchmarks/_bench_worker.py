@@ -1,0 +1,419 @@
+"""What a worker does: train a pair of density estimators, or train and evaluate one run, resumably.
+
+A run trains in chunks of ``eval_every`` policy updates (``ADR.learn(..., reset_num_timesteps=False)``); after
+each chunk it evaluates ``eval_episodes`` episodes and writes a checkpoint (the model, the torch RNG state, the
+density weights W and the evaluations so far). A killed run resumes from its last checkpoint and continues
+exactly as if it had not been interrupted: the RNG state and W are restored, so the numbers are the same.
+Workers run one torch thread each; their output goes to ``<out>/logs/<key>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from _bench_config import DensityJob, RunJob, Task
+from _bench_io import atomic_write, atomic_write_text, git_commit, git_dirty, latest_checkpoint, write_checkpoint
+
+ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2 analogue
+
+
+def execute(job: DensityJob | RunJob) -> dict[str, Any]:
+    """Entry point of every worker (process pool, Ray, or inline): run ``job``, return what the driver records."""
+    import torch
+
+    torch.set_num_threads(1)
+    if isinstance(job, DensityJob):
+        return {"kind": "density", "key": job.key, **train_density(job)}
+    return {"kind": "run", "key": job.key, "record": train_run(job)}
+
+
+# ------------------------------------------------------------------------------------------------ logging
+class _RunLog:
+    """A per-job log file (``<out>/logs/<key>/run.log``) that also receives Python warnings."""
+
+    def __init__(self, out_dir: str, key: str) -> None:
+        self.folder = Path(out_dir) / "logs" / key
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.logger = logging.getLogger(f"sb3_adr_bench.{key}")
+        self.logger.setLevel(logging.INFO)
+        self.logger.propagate = False
+        self.handler = logging.FileHandler(self.folder / "run.log")
+        self.handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+        self.logger.addHandler(self.handler)
+        self._showwarning = warnings.showwarning
+        warnings.showwarning = self._warning
+
+    def _warning(self, message, category, filename, lineno, file=None, line=None) -> None:
+        self.logger.info("%s: %s (%s:%s)", category.__name__, message, filename, lineno)
+
+    def info(self, message: str, *args: Any) -> None:
+        self.logger.info(message, *args)
+
+    def sb3_logger(self, name: str):
+        """An SB3 logger writing ``<name>.csv`` and ``<name>.txt`` (one pair per training segment, never truncated)."""
+        from stable_baselines3.common.logger import CSVOutputFormat, HumanOutputFormat, Logger
+
+        stem = str(self.folder / name)
+        return Logger(str(self.folder), [CSVOutputFormat(f"{stem}.csv"), HumanOutputFormat(f"{stem}.txt")])
+
+    def close(self) -> None:
+        warnings.showwarning = self._showwarning
+        self.logger.removeHandler(self.handler)
+        self.handler.close()
+
+
+# ------------------------------------------------------------------------------------------------ data and envs
+def _resolve(task: Task):
+    """D^, the demonstrations dataset and the evaluation env; downloads only for ``--source minari``."""
+    from sb3_adr.data import recover_env, resolve_dataset
+    from sb3_adr.envs import make_env, register_robotics_envs
+
+    download = task.source == "minari"
+    dataset = resolve_dataset(task.dataset, "dataset", download)
+    demonstrations = resolve_dataset(task.demonstrations, "demonstrations", download)
+    if task.env_id.startswith(("Adroit", "FrankaKitchen")):
+        register_robotics_envs()
+    try:
+        env = recover_env(dataset)
+    except ValueError:
+        env = make_env(task.env_id)
+    return dataset, demonstrations, env
+
+
+def _reference(task: Task, dataset) -> tuple[float, float]:
+    from sb3_adr.evaluation import reference_scores
+
+    return task.reference if task.reference is not None else reference_scores(dataset)
+
+
+def _new_model(job: RunJob | DensityJob, dataset, demonstrations, env, objective: str, policy_data: str):
+    from sb3_adr import ADR
+
+    profile = job.profile
+    density_from = None
+    if isinstance(job, RunJob) and job.density is not None:
+        density_from = str(job.density.path)
+    return ADR(
+        "MlpPolicy",
+        env,
+        dataset=dataset,
+        demonstrations=demonstrations,
+        n_demos=job.task.n_demos,
+        learning_rate=profile.learning_rate,
+        batch_size=profile.batch_size,
+        objective=objective,
+        density_estimator=profile.density_estimator,
+        density_steps=profile.density_steps,
+        density_learning_rate=profile.density_learning_rate,
+        density_batch_size=profile.density_batch_size,
+        density_kwargs=dict(profile.density_kwargs),
+        ade_weight=job.ade_weight if isinstance(job, DensityJob) else job.algorithm.ade_weight,
+        n_importance_samples=profile.n_importance_samples,
+        density_from=density_from,
+        policy_data=policy_data,
+        density_log_interval=max(1, min(profile.log_interval, profile.density_steps)),
+        download=job.task.source == "minari",
+        seed=job.seed,
+        device="cpu",
+    )
+
+
+# ------------------------------------------------------------------------------------------------ density
+def train_density(job: DensityJob) -> dict[str, Any]:
+    """Train (or find already trained) the estimators of ``job`` and save them for ``density_from=``."""
+    info_path = job.path.with_suffix(".json")
+    if job.path.exists():
+        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+        return {"path": str(job.path), "wall_s": info.get("wall_s"), "reused": True}
+    log = _RunLog(job.out_dir, f"density__{job.key}")
+    try:
+        dataset, demonstrations, env = _resolve(job.task)
+        model = _new_model(job, dataset, demonstrations, env, objective="upper_bound", policy_data="all")
+        model.set_logger(log.sb3_logger("density"))
+        log.info("training the density estimators: %s steps, lambda=%s", job.profile.density_steps, job.ade_weight)
+        start = time.time()
+        model.pretrain_density()
+        wall_s = time.time() - start
+        model.logger.close()
+        model.save_density(job.path)
+        weights_start = time.time()
+        _save_weights(job, model.compute_density_weights())
+        info = {
+            "wall_s": wall_s,
+            "weights_wall_s": time.time() - weights_start,
+            "density_steps": job.profile.density_steps,
+        }
+        atomic_write_text(info_path, json.dumps(info))
+        log.info("saved %s in %.1f s (W in %.1f s)", job.path, wall_s, info["weights_wall_s"])
+        env.close()
+        return {"path": str(job.path), "wall_s": wall_s, "reused": False}
+    finally:
+        log.close()
+
+
+def _weights_path(job: DensityJob) -> Path:
+    return job.path.with_suffix(".weights.pt")
+
+
+def _save_weights(job: DensityJob, weights) -> None:
+    """W for all of D, computed once per estimator pair: every algorithm of the pair reuses it (the estimators are
+    frozen, so W is the same for all of them; on a 1M-sample dataset it takes minutes to compute)."""
+    import torch
+
+    payload = {"density_weights": weights.cpu(), "ids": [job.task.dataset, job.task.demonstrations, job.task.n_demos]}
+    atomic_write(_weights_path(job), lambda tmp: torch.save(payload, tmp))
+
+
+def _load_weights(job: RunJob, model, log: _RunLog) -> None:
+    """Give ``model`` the W of its density job, when that job saved it for this data (else ADR computes it)."""
+    import torch
+
+    if job.density is None or job.algorithm.objective in ("unweighted", "max_expert_density"):
+        return
+    path = _weights_path(job.density)
+    if not path.exists():
+        return
+    payload = torch.load(path, weights_only=True)
+    if payload.get("ids") != [job.task.dataset, job.task.demonstrations, job.task.n_demos]:
+        log.info("ignoring %s: it was computed for other data %s", path, payload.get("ids"))
+        return
+    model.density_weights = payload["density_weights"]
+    log.info("density weights W from %s", path)
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+def _episode_seeds(seed: int, evaluation: int, n_episodes: int) -> list[int]:
+    """Different, reproducible reset seeds for every evaluation (so a resumed run sees the same episodes)."""
+    state = np.random.SeedSequence([seed, evaluation]).generate_state(n_episodes)
+    return [int(s) for s in state]
+
+
+def evaluate(model, env, task: Task, reference: tuple[float, float], seeds: list[int]) -> dict[str, float]:
+    """Deterministic episodes: normalised score (x100), raw return and, for Adroit, the success rate."""
+    from sb3_adr.evaluation import normalized_score
+
+    returns, successes = [], []
+    for episode_seed in seeds:
+        obs, _ = env.reset(seed=episode_seed)
+        total, succeeded, done = 0.0, False, False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += float(reward)
+            succeeded = succeeded or bool(info.get("success", False))
+            done = terminated or truncated
+        returns.append(total)
+        successes.append(succeeded)
+    scores = normalized_score(returns, reference)
+    result = {"score": float(scores.mean()), "score_std": float(scores.std()), "return": float(np.mean(returns))}
+    if task.success_rate:
+        result["success_rate"] = float(np.mean(successes))
+    return result
+
+
+# ------------------------------------------------------------------------------------------------ checkpoints
+def _save_checkpoint(job: RunJob, model, state: dict[str, Any]) -> None:
+    import torch
+
+    def write(folder: Path) -> None:
+        model.save(folder / "model.zip")
+        tensors = _random_states(model)
+        if model.density_weights is not None:
+            tensors["density_weights"] = model.density_weights.cpu()
+        torch.save(tensors, folder / "tensors.pt")
+        (folder / "state.json").write_text(json.dumps(state))
+
+    write_checkpoint(_checkpoint_dir(job), model.num_timesteps, write)
+
+
+def _random_states(model) -> dict[str, Any]:
+    """The global torch RNG and, where the model has one, ADR's own batch / latent-sample generator.
+
+    ``ADR.save`` does not keep the generator's state (yet), so the checkpoint does: with it a resumed run draws
+    the same batches as an uninterrupted one.
+    """
+    import torch
+
+    states = {"rng": torch.get_rng_state()}
+    generator = getattr(model, "_generator", None)
+    if isinstance(generator, torch.Generator):
+        states["generator"] = generator.get_state()
+    return states
+
+
+def _restore_random_states(model, tensors: dict[str, Any]) -> None:
+    import torch
+
+    torch.set_rng_state(tensors["rng"])
+    generator = getattr(model, "_generator", None)
+    if "generator" in tensors and isinstance(generator, torch.Generator):
+        generator.set_state(tensors["generator"])
+
+
+def _checkpoint_dir(job: RunJob) -> Path:
+    return Path(job.out_dir) / "checkpoints" / job.key
+
+
+def _load_checkpoint(job: RunJob, env, log: _RunLog):
+    """The model and state of the last checkpoint, or ``(None, None)``; a checkpoint of other settings is refused."""
+    import torch
+
+    from sb3_adr import ADR
+
+    folder = latest_checkpoint(_checkpoint_dir(job))
+    if folder is None:
+        return None, None
+    state = json.loads((folder / "state.json").read_text())
+    if state.get("settings_hash") != job.settings_hash:
+        raise RuntimeError(
+            f"{folder} was written with other settings ({state.get('settings_hash')} != {job.settings_hash}): "
+            "the profile or task changed since. Delete that folder to restart the run, or use another --out."
+        )
+    model = ADR.load(folder / "model.zip", env=env, device="cpu")
+    tensors = torch.load(folder / "tensors.pt", weights_only=True)
+    if "density_weights" in tensors:
+        model.density_weights = tensors["density_weights"]
+    _restore_random_states(model, tensors)
+    log.info("resumed from %s (%d updates, %d evaluations)", folder, model.num_timesteps, len(state["evaluations"]))
+    return model, state
+
+
+# ------------------------------------------------------------------------------------------------ a run
+def train_run(job: RunJob, max_evaluations: int | None = None) -> dict[str, Any] | None:
+    """Train and evaluate one run to its end (resuming a checkpoint if there is one) and return its record.
+
+    :param job: the run
+    :param max_evaluations: stop after this many evaluations in this call and return ``None`` (the run stays
+        unfinished and resumes from its checkpoint next time); used to test resumption, and to time-slice
+    """
+    log = _RunLog(job.out_dir, job.key)
+    try:
+        return _train_run(job, log, max_evaluations)
+    finally:
+        log.close()
+
+
+def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[str, Any] | None:
+    profile, task = job.profile, job.task
+    dataset, demonstrations, env = _resolve(task)
+    reference = _reference(task, dataset)
+    model, state = _load_checkpoint(job, env, log)
+    if model is None:
+        model = _new_model(job, dataset, demonstrations, env, job.algorithm.objective, job.algorithm.policy_data)
+        _load_weights(job, model, log)
+        state = {"settings_hash": job.settings_hash, "evaluations": [], "wall_s": 0.0, "eval_wall_s": 0.0, "resumed": 0}
+    else:
+        state["resumed"] += 1
+    state_start = len(state["evaluations"])
+    # One SB3 logger per training segment (a resumed run starts a new pair of files; none is overwritten).
+    model.set_logger(log.sb3_logger(f"progress_{model.num_timesteps:010d}"))
+    try:
+        for evaluation in range(state_start, profile.updates // profile.eval_every):
+            if max_evaluations is not None and evaluation - state_start >= max_evaluations:
+                log.info("stopping after %d evaluations as asked; the checkpoint resumes the run", max_evaluations)
+                return None
+            _train_chunk(job, model, state, env, reference, log)
+    finally:
+        model.logger.close()
+        env.close()
+    record = _record(job, model, state, reference, demonstrations)
+    log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
+    return record
+
+
+def _train_chunk(job: RunJob, model, state: dict[str, Any], env, reference, log: _RunLog) -> None:
+    """``eval_every`` updates, one evaluation, one checkpoint."""
+    profile = job.profile
+    start = time.time()
+    model.learn(profile.eval_every, reset_num_timesteps=model.num_timesteps == 0, log_interval=profile.log_interval)
+    eval_start = time.time()
+    seeds = _episode_seeds(job.seed, len(state["evaluations"]), profile.eval_episodes)
+    result = evaluate(model, env, job.task, reference, seeds)
+    now = time.time()
+    state["evaluations"].append({"update": model.num_timesteps, **result})
+    state["wall_s"] += now - start
+    state["eval_wall_s"] += now - eval_start
+    log.info("update %d: score %.2f +- %.2f", model.num_timesteps, result["score"], result["score_std"])
+    _save_checkpoint(job, model, state)
+
+
+def _action_sample(model, demonstrations, n_demos: int, out_dir: str, key: str) -> dict[str, Any]:
+    """Policy and expert actions on (up to) 1000 expert states, saved for the Figure-2 analogue."""
+    from sb3_adr.data import load_transitions
+
+    expert = load_transitions(demonstrations, "demonstrations", top_k=n_demos)
+    rng = np.random.default_rng(0)  # the same states for every algorithm of a task
+    index = np.sort(rng.choice(len(expert), size=min(ACTION_SAMPLE_SIZE, len(expert)), replace=False))
+    policy_actions, _ = model.predict(expert.observations[index], deterministic=True)
+    path = Path(out_dir) / "actions" / f"{key}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, expert_actions=expert.actions[index], policy_actions=policy_actions)
+    mse = float(np.mean(np.sum((policy_actions - expert.actions[index]) ** 2, axis=-1)))
+    return {"actions_file": str(path.relative_to(out_dir)), "demo_action_mse": mse}
+
+
+def _record(job: RunJob, model, state: dict[str, Any], reference, demonstrations) -> dict[str, Any]:
+    """The runs.jsonl line of a finished run."""
+    import sb3_adr
+
+    profile, task, algorithm = job.profile, job.task, job.algorithm
+    evaluations = state["evaluations"]
+    scores = np.array([e["score"] for e in evaluations])
+    last = evaluations[-profile.final_window :]
+    density_info: dict[str, Any] = {}
+    if job.density is not None:
+        info_path = job.density.path.with_suffix(".json")
+        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+        density_file = str(job.density.path.relative_to(job.out_dir))
+        density_info = {"density_file": density_file, "density_wall_s": info.get("wall_s")}
+    record = {
+        "task": task.name,
+        "algorithm": algorithm.name,
+        "seed": job.seed,
+        "profile": profile.name,
+        "source": task.source,
+        "suite": task.suite,
+        "key": job.key,
+        "settings_hash": job.settings_hash,
+        "final_score": float(np.mean([e["score"] for e in last])),
+        "final_window": len(last),
+        "max_score": float(scores.max()),
+        "max_score_protocol": "max over evaluations (the paper's protocol)",
+        "evaluations": [[e["update"], e["score"]] for e in evaluations],
+        "evaluation_std": [[e["update"], e["score_std"]] for e in evaluations],
+        "evaluation_returns": [[e["update"], e["return"]] for e in evaluations],
+        "env_id": task.env_id,
+        "domain": task.domain,
+        "dataset": task.dataset,
+        "demonstrations": task.demonstrations,
+        "n_demos": task.n_demos,
+        "objective": algorithm.objective,
+        "ade_weight": algorithm.ade_weight,
+        "policy_data": algorithm.policy_data,
+        "reference": list(reference),
+        "budget": profile.budget(),
+        "wall_s": state["wall_s"],
+        "eval_wall_s": state["eval_wall_s"],
+        "resumed": state["resumed"],
+        **density_info,
+        **_action_sample(model, demonstrations, task.n_demos, job.out_dir, job.key),
+        "git_commit": git_commit(),
+        "git_dirty": git_dirty(),
+        "sb3_adr_version": sb3_adr.__version__,
+        "command": job.command,
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "pid": os.getpid(),
+    }
+    if task.success_rate:
+        rates = [e["success_rate"] for e in evaluations]
+        record["success_rates"] = [[e["update"], e["success_rate"]] for e in evaluations]
+        record["final_success_rate"] = float(np.mean(rates[-profile.final_window :]))
+        record["max_success_rate"] = float(np.max(rates))
+    return record

@@ -1,0 +1,76 @@
+# Budgets of benchmarks/run_all.py. Every profile runs the same protocol (DESIGN.md section 4): evaluate every
+# `eval_every` policy updates with `eval_episodes` episodes, keep every evaluation; the headline is the final score
+# (mean of the last `final_window` evaluations), the max over evaluations is kept as the paper's protocol.
+# `updates` counts policy gradient updates: the public code runs 1e6 iterations and updates the policy on every
+# 2nd one (5e5 updates), evaluating every 1e3 iterations (= every 500 updates, 1000 evaluations).
+# A run is identified by (profile, source, task, algorithm, seed): change a budget under a new profile name,
+# not in place, or finished runs in an existing runs.jsonl will not match the new settings.
+
+defaults:  # shared by every profile (the paper's hyper-parameter table); a profile may override any of them
+  batch_size: 64
+  learning_rate: 1.0e-4
+  density_estimator: vqvae
+  density_learning_rate: 1.0e-3
+  density_batch_size: 64
+  density_kwargs: {}
+  n_importance_samples: 1
+  final_window: 5
+  log_interval: 1000
+
+profiles:
+  smoke:
+    description: Tiny budget for the tests and a first look at a new task list; numbers mean nothing.
+    source: synthetic
+    tasks: [smoke]
+    algorithms: [adr_upper_bound, adr_density_ratio, bc_all, bc_demos]
+    seeds: [0]
+    density_steps: 20
+    density_kwargs: {hidden_dim: 64}  # smaller estimators so that the tests stay fast; not the paper's 750
+    updates: 200
+    eval_every: 50
+    eval_episodes: 2
+    final_window: 2
+    log_interval: 100
+
+  quick:
+    description: >-
+      The README default: the embedded Hopper datasets (made on first use, no download), seed 0, ADR against BC;
+      minutes on 2 cores. A demonstration that everything runs, far below the paper's budget: not a result.
+    source: embedded
+    tasks: [embedded]
+    algorithms: [adr_upper_bound, adr_density_ratio, bc_all, bc_demos]
+    seeds: [0]
+    density_steps: 1000
+    updates: 5000
+    eval_every: 1000
+    eval_episodes: 5
+    final_window: 3  # 5 evaluations in all: the final score is the mean of the last 3
+
+  standard:
+    description: >-
+      Every algorithm, 4 seeds, on the local hopper and halfcheetah datasets (walker2d and ant when their datasets
+      exist), at 1/20 of the paper's density steps and 1/25 of its policy updates. Measured on this project's
+      2-core machine (one core free): about 30 min of one core per (task, seed) on 1M-transition datasets (density
+      estimators ~15 steps/s, W ~0.2 ms per sample, BC ~600 updates/s, max ADE ~50 updates/s), so the 24 (task,
+      seed) pairs of hopper + halfcheetah take ~12 core-hours: run it with --jobs 2 in the background; it resumes.
+    source: local
+    tasks: [gym_mujoco]
+    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos]
+    seeds: [0, 2, 4, 6]
+    density_steps: 5000
+    updates: 20000
+    eval_every: 2000
+    eval_episodes: 10
+
+  paper:
+    description: >-
+      The paper's budget: 1e5 steps per estimator, 5e5 policy updates, batch 64, 10 episodes every 500 updates
+      (every 1e3 iterations of the public code: 1000 evaluations, all kept), seeds {0, 2, 4, 6}, every task.
+    source: local
+    tasks: [gym_mujoco, adroit, kitchen]
+    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos]
+    seeds: [0, 2, 4, 6]
+    density_steps: 100000
+    updates: 500000
+    eval_every: 500
+    eval_episodes: 10

@@ -1,0 +1,589 @@
+"""Turn ``runs.jsonl`` into ``docs/results.md`` and PNG figures in ``docs/img/``.
+
+    python benchmarks/report.py --results results/runs.jsonl --out docs/
+
+The headline of every table is the final score (mean of the last evaluations, D4RL-normalised x100); the max over
+evaluations is shown beside it, labelled as the paper's protocol (DESIGN.md section 4). The paper's published ADR
+numbers are put beside ours, marked as measured on D4RL data (and as maxima over training), which ours is not.
+Aggregates over tasks: IQM and mean with 95% stratified-bootstrap confidence intervals and the probability of
+improvement of ADR over every other algorithm (rliable's method; see :func:`interval_engine`).
+"""
+
+from __future__ import annotations
+
+# ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
+import argparse
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _bench_config import CONFIG_DIR, Config, load_config
+from _bench_io import atomic_write_text, machine, read_records
+
+ADR_ALGORITHMS = ("adr_upper_bound", "adr_density_ratio")  # compared with every other algorithm
+ALIASES = {"bc_all": "adr_no_dwr"}  # unweighted regression on D = BC on D: one set of runs, two names
+MAX_LABEL = "max over training (paper's protocol)"
+Records = list[dict[str, Any]]
+
+
+# ------------------------------------------------------------------------------------------------ grouping
+def latest_records(records: Records) -> Records:
+    """One record per run key (the last one written wins)."""
+    by_key: dict[str, dict] = {}
+    for record in records:
+        by_key[record.get("key") or f"{record['profile']}__{record['task']}__{record['algorithm']}"] = record
+    return list(by_key.values())
+
+
+def group_records(records: Records) -> dict[tuple[str, str], dict[str, dict[str, Records]]]:
+    """``{(profile, source): {task: {algorithm: [records sorted by seed]}}}``."""
+    groups: dict[tuple[str, str], dict[str, dict[str, Records]]] = defaultdict(lambda: defaultdict(dict))
+    for record in latest_records(records):
+        group = groups[(record["profile"], record.get("source", "?"))][record["task"]]
+        group.setdefault(record["algorithm"], []).append(record)
+    for tasks in groups.values():
+        for algorithms in tasks.values():
+            for runs in algorithms.values():
+                runs.sort(key=lambda r: r["seed"])
+    return groups
+
+
+def algorithm_order(config: Config, names: set[str] | list[str]) -> list[str]:
+    known = [name for name in config.algorithms if name in names]
+    return known + sorted(set(names) - set(known))
+
+
+def display_name(algorithm: str) -> str:
+    return f"{algorithm} (= {ALIASES[algorithm]})" if algorithm in ALIASES else algorithm
+
+
+def mean_std(values: Sequence[float], digits: int = 1) -> str:
+    if len(values) == 0:
+        return "-"
+    values = np.asarray(values, dtype=float)
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{values.mean():.{digits}f} ± {values.std(ddof=0):.{digits}f}"
+
+
+def published(config: Config, task: str) -> tuple[float, float] | None:
+    value = config.published.get("adr", {}).get(task)
+    return None if value is None else (float(value[0]), float(value[1]))
+
+
+def paper_objective_algorithm(config: Config, source: str, task: str) -> str:
+    """Which of our algorithms the paper's number was produced with (its objective on this task)."""
+    definition = config.tasks.get((task, source))
+    objective = definition.paper_objective if definition is not None else "upper_bound"
+    return "adr_weighted" if objective == "weighted" else "adr_upper_bound"
+
+
+# ------------------------------------------------------------------------------------------------ tables
+def _final_window(runs: Records) -> int:
+    return int(runs[0].get("final_window", 5))
+
+
+def task_table(config: Config, source: str, task: str, algorithms: dict[str, Records]) -> list[str]:
+    """The per-task table: final score (headline), max over training, and the paper's number beside ADR's row."""
+    window = _final_window(next(iter(algorithms.values())))
+    has_success = any("final_success_rate" in r for runs in algorithms.values() for r in runs)
+    paper = published(config, task)
+    paper_row = paper_objective_algorithm(config, source, task)
+    header = ["algorithm", f"final score (mean of last {window} evals)", MAX_LABEL]
+    header += ["final success rate"] if has_success else []
+    header += ["action MSE on D* states", "seeds", "s per run", "paper ADR (published; D4RL data, max over training)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name in algorithm_order(config, set(algorithms)):
+        runs = algorithms[name]
+        row = [display_name(name), mean_std([r["final_score"] for r in runs]), mean_std([r["max_score"] for r in runs])]
+        if has_success:
+            row.append(mean_std([r["final_success_rate"] for r in runs if "final_success_rate" in r], 2))
+        row.append(mean_std([r["demo_action_mse"] for r in runs if "demo_action_mse" in r], 3))
+        row.append(",".join(str(r["seed"]) for r in runs))
+        row.append(f"{np.mean([r['wall_s'] for r in runs]):.0f}")
+        row.append(f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper is not None and name == paper_row else "")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def overview_table(config: Config, tasks: dict[str, dict[str, Records]], key: str = "final_score") -> list[str]:
+    """Tasks x algorithms, mean ± std over seeds of ``key``; the paper's ADR number in the last column."""
+    names = algorithm_order(config, {a for algorithms in tasks.values() for a in algorithms})
+    header = ["task", *[display_name(n) for n in names], "paper ADR (published, D4RL, max)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for task, algorithms in tasks.items():
+        cells = [mean_std([r[key] for r in algorithms[n]]) if n in algorithms else "-" for n in names]
+        paper = published(config, task)
+        lines.append("| " + " | ".join([task, *cells, f"{paper[0]:.1f}" if paper else "-"]) + " |")
+    return lines
+
+
+def summary_markdown(records: Records, profile: str, source: str, config: Config | None = None) -> str:
+    """The small table ``run_all.py`` prints and saves as ``<out>/summary.md``."""
+    config = config or load_config()
+    tasks = group_records(records).get((profile, source))
+    if not tasks:
+        return f"No finished runs for profile {profile!r}, source {source!r} yet."
+    window = _final_window(next(iter(next(iter(tasks.values())).values())))
+    lines = [
+        f"## Results: profile `{profile}`, source `{source}`",
+        "",
+        f"Final score = mean normalised score (x100) of the last {window} evaluations, mean ± std over seeds "
+        f"(the headline). `max` = {MAX_LABEL}. Paper numbers: published ADR, D4RL data, max over training.",
+        "",
+        "| task | algorithm | final score | max | seeds |",
+        "|---|---|---|---|---|",
+    ]
+    for task, algorithms in tasks.items():
+        for name in algorithm_order(config, set(algorithms)):
+            runs = algorithms[name]
+            final, best = mean_std([r["final_score"] for r in runs]), mean_std([r["max_score"] for r in runs])
+            lines.append(f"| {task} | {display_name(name)} | {final} | {best} | {len(runs)} |")
+        paper = published(config, task)
+        if paper is not None:
+            lines.append(f"| {task} | paper ADR (published) | - | {paper[0]:.1f} ± {paper[1]:.1f} | - |")
+    lines += ["", "Full report: `python benchmarks/report.py --results <out>/runs.jsonl --out docs/`."]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------ aggregates
+def score_matrices(tasks: dict[str, dict[str, Records]]) -> tuple[list[str], dict[str, np.ndarray]]:
+    """``(n_seeds, n_tasks)`` final scores per algorithm, on the tasks every algorithm has and its complete seeds."""
+    names = {a for algorithms in tasks.values() for a in algorithms}
+    common = [t for t, algorithms in tasks.items() if names <= set(algorithms)]
+    matrices = {}
+    for name in names:
+        seed_sets = [{r["seed"] for r in tasks[t][name]} for t in common]
+        seeds = sorted(set.intersection(*seed_sets)) if seed_sets else []
+        if seeds:
+            by_seed = [{r["seed"]: r["final_score"] for r in tasks[t][name]} for t in common]
+            matrices[name] = np.array([[scores[s] for scores in by_seed] for s in seeds], dtype=float)
+    return common, matrices
+
+
+def _stratified_bootstrap(
+    arrays: Sequence[np.ndarray], statistic: Callable[..., np.ndarray], reps: int, seed: int
+) -> np.ndarray:
+    """rliable's stratified bootstrap: runs are resampled with replacement within each task, independently."""
+    rng = np.random.default_rng(seed)
+    samples = []
+    for _ in range(reps):
+        resampled = [a[rng.integers(0, a.shape[0], size=a.shape), np.arange(a.shape[1])] for a in arrays]
+        samples.append(np.atleast_1d(statistic(*resampled)))
+    return np.array(samples)
+
+
+def _own_intervals(score_dict: dict, func: Callable, reps: int) -> tuple[dict, dict]:
+    points, intervals = {}, {}
+    for name, value in score_dict.items():
+        arrays = list(value) if isinstance(value, tuple) else [value]
+        points[name] = np.atleast_1d(func(*arrays))
+        samples = _stratified_bootstrap(arrays, func, reps, seed=0)
+        intervals[name] = np.percentile(samples, [2.5, 97.5], axis=0)
+    return points, intervals
+
+
+def interval_engine() -> tuple[str, Callable[[dict, Callable, int], tuple[dict, dict]]]:
+    """rliable's ``get_interval_estimates`` when it works here, else the same method implemented above.
+
+    rliable 1.2's bootstrap builds on ``arch``: arch 7.2 fails to import with pandas 3, and arch 8 renamed the
+    ``random_state`` argument rliable passes. Both engines give percentile 95% CIs of a stratified bootstrap.
+    """
+    try:
+        from rliable import library
+
+        def engine(score_dict: dict, func: Callable, reps: int) -> tuple[dict, dict]:
+            return library.get_interval_estimates(score_dict, func, reps=reps)
+
+        engine({"probe": np.ones((2, 2))}, lambda x: np.array([x.mean()]), 5)
+        return "rliable.library.get_interval_estimates", engine
+    except Exception as error:  # ImportError, or arch's TypeError at call time
+        return f"stratified bootstrap implemented in report.py (rliable.library unusable: {type(error).__name__})", (
+            _own_intervals
+        )
+
+
+def aggregates(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> dict[str, dict[str, tuple]]:
+    """IQM and mean of the final scores with 95% CIs, per algorithm."""
+    from rliable import metrics
+
+    def func(scores: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(scores), metrics.aggregate_mean(scores)])
+
+    points, intervals = engine(matrices, func, reps)
+    return {
+        name: {
+            "iqm": (points[name][0], intervals[name][0][0], intervals[name][1][0]),
+            "mean": (points[name][1], intervals[name][0][1], intervals[name][1][1]),
+        }
+        for name in matrices
+    }
+
+
+def improvements(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> list[tuple[str, str, tuple]]:
+    """P(X > Y) with a 95% CI, for X in the ADR algorithms and every other algorithm Y."""
+    from rliable import metrics
+
+    pairs = {
+        f"{x},{y}": (matrices[x], matrices[y]) for x in ADR_ALGORITHMS if x in matrices for y in matrices if y != x
+    }
+    if not pairs:
+        return []
+    points, intervals = engine(pairs, metrics.probability_of_improvement, reps)
+    return [
+        (*pair.split(","), (float(np.ravel(points[pair])[0]), *[float(np.ravel(v)[0]) for v in intervals[pair]]))
+        for pair in pairs
+    ]
+
+
+# ------------------------------------------------------------------------------------------------ figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(config: Config, source: str, tasks: dict[str, dict[str, Records]], path: Path) -> None:
+    """Normalised score against policy updates per task: mean over seeds, band = ± std over seeds."""
+    plt = _plt()
+    n = len(tasks)
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    for ax, (task, algorithms) in zip(axes.flat, tasks.items(), strict=False):
+        for name in algorithm_order(config, set(algorithms)):
+            curves = [np.array(r["evaluations"], dtype=float) for r in algorithms[name]]
+            length = min(len(c) for c in curves)
+            updates = curves[0][:length, 0]
+            scores = np.stack([c[:length, 1] for c in curves])
+            mean, std = scores.mean(0), scores.std(0)
+            (line,) = ax.plot(updates, mean, label=display_name(name), lw=1.4)
+            if len(curves) > 1:
+                ax.fill_between(updates, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+        paper = published(config, task)
+        if paper is not None:
+            ax.axhline(paper[0], color="grey", ls=":", lw=1, label="paper ADR (D4RL, max over training)")
+        ax.set_title(f"{task} ({source})")
+        ax.set_xlabel("policy updates")
+        ax.set_ylabel("normalised score")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_aggregates(aggregated: dict, improved: list, path: Path) -> None:
+    """IQM and mean with their 95% CIs per algorithm, and the probabilities of improvement of ADR."""
+    plt = _plt()
+    names = list(aggregated)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 0.45 * max(len(names), len(improved)) + 1.8))
+    for ax, metric in zip(axes[:2], ("iqm", "mean"), strict=True):
+        points = np.array([aggregated[n][metric] for n in names])
+        ax.errorbar(
+            points[:, 0],
+            range(len(names)),
+            xerr=[points[:, 0] - points[:, 1], points[:, 2] - points[:, 0]],
+            fmt="o",
+            capsize=3,
+        )
+        ax.set_yticks(range(len(names)), [display_name(n) for n in names], fontsize=8)
+        ax.set_xlabel(f"{metric.upper() if metric == 'iqm' else 'mean'} final normalised score (95% CI)")
+        ax.grid(alpha=0.3)
+    ax = axes[2]
+    if improved:
+        values = np.array([v for _, _, v in improved])
+        errors = [values[:, 0] - values[:, 1], values[:, 2] - values[:, 0]]
+        ax.errorbar(values[:, 0], range(len(improved)), xerr=errors, fmt="o", capsize=3, color="tab:green")
+        ax.set_yticks(range(len(improved)), [f"P({x} > {y})" for x, y, _ in improved], fontsize=7)
+        ax.axvline(0.5, color="grey", ls=":")
+        ax.set_xlim(0, 1)
+    ax.set_xlabel("probability of improvement (95% CI)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _tsne_groups(out_dir: Path, algorithms: dict[str, Records], n_points: int) -> dict[str, np.ndarray] | None:
+    """Expert actions and the actions of ADR (and BC on D) on the same expert states, for one seed."""
+    adr = next((a for a in ADR_ALGORITHMS if a in algorithms), None)
+    if adr is None or "actions_file" not in algorithms[adr][0]:
+        return None
+    record = algorithms[adr][0]
+    data = np.load(out_dir / record["actions_file"])
+    groups = {"expert (D*)": data["expert_actions"], display_name(adr): data["policy_actions"]}
+    bc = next((r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"] and "actions_file" in r), None)
+    if bc is not None:
+        groups[display_name("bc_all")] = np.load(out_dir / bc["actions_file"])["policy_actions"]
+    per_group = max(2, min(len(data["expert_actions"]), n_points // len(groups)))
+    rng = np.random.default_rng(0)
+    index = rng.choice(len(data["expert_actions"]), size=per_group, replace=False)
+    return {name: actions[index] for name, actions in groups.items()}
+
+
+def plot_action_tsne(out_dir: Path, tasks: dict[str, dict[str, Records]], path: Path, n_points: int) -> bool:
+    """The paper's Figure 2 analogue: t-SNE of actions on the expert states, with a KDE of each group."""
+    from scipy.stats import gaussian_kde
+    from sklearn.manifold import TSNE
+
+    panels = [(task, g) for task, algorithms in tasks.items() if (g := _tsne_groups(out_dir, algorithms, n_points))]
+    panels = panels[:4]
+    if not panels:
+        return False
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.4), squeeze=False)
+    for ax, (task, groups) in zip(axes.flat, panels, strict=True):
+        stacked = np.concatenate(list(groups.values()))
+        perplexity = float(min(30.0, max(2.0, (len(stacked) - 1) / 4)))
+        tsne = TSNE(n_components=2, perplexity=perplexity, init="pca", max_iter=500, n_jobs=1, random_state=0)
+        embedded = tsne.fit_transform(stacked)
+        start = 0
+        for name, actions in groups.items():
+            points = embedded[start : start + len(actions)]
+            start += len(actions)
+            scatter = ax.scatter(points[:, 0], points[:, 1], s=4, alpha=0.35, label=name)
+            _kde_contour(ax, points, scatter.get_facecolor()[0], gaussian_kde)
+        ax.set_title(f"{task}: actions on expert states (t-SNE)", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    axes.flat[0].legend(fontsize=7, markerscale=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _kde_contour(ax, points: np.ndarray, color, gaussian_kde) -> None:
+    if len(points) < 5 or np.linalg.matrix_rank(points - points.mean(0)) < 2:
+        return
+    kde = gaussian_kde(points.T)
+    low, high = points.min(0), points.max(0)
+    xs, ys = np.meshgrid(np.linspace(low[0], high[0], 80), np.linspace(low[1], high[1], 80))
+    density = kde(np.vstack([xs.ravel(), ys.ravel()])).reshape(xs.shape)
+    ax.contour(xs, ys, density, levels=4, colors=[color], linewidths=0.9)
+
+
+# ------------------------------------------------------------------------------------------------ markdown
+def _mean_final(runs: Records) -> float:
+    return float(np.mean([r["final_score"] for r in runs]))
+
+
+def _comparison(tasks: dict[str, dict[str, Records]], adr: str, baseline: str) -> str | None:
+    """One sentence: on how many tasks ``adr``'s mean final score beats ``baseline``'s, and where it does not."""
+    both = [t for t, algorithms in tasks.items() if adr in algorithms and baseline in algorithms]
+    if not both:
+        return None
+    worse = [t for t in both if _mean_final(tasks[t][adr]) <= _mean_final(tasks[t][baseline])]
+    sentence = (
+        f"- `{adr}` has a higher mean final score than `{display_name(baseline)}` on "
+        f"{len(both) - len(worse)} of {len(both)} tasks"
+    )
+    if not worse:
+        return sentence + "."
+    details = [f"{t} ({_mean_final(tasks[t][adr]):.1f} vs {_mean_final(tasks[t][baseline]):.1f})" for t in worse]
+    return sentence + f"; it does **not** beat it on: {', '.join(details)}."
+
+
+def findings(tasks: dict[str, dict[str, Records]]) -> list[str]:
+    """Plain statements read off the numbers: where ADR beats BC and where it does not, and the protocol gap."""
+    lines = [
+        sentence
+        for adr in ADR_ALGORITHMS
+        for baseline in ("bc_all", "bc_demos")
+        if (sentence := _comparison(tasks, adr, baseline)) is not None
+    ]
+    gaps = [r["max_score"] - r["final_score"] for a in tasks.values() for runs in a.values() for r in runs]
+    if gaps:
+        lines.append(
+            f"- The max over training exceeds the final score by {np.mean(gaps):.1f} points on average "
+            f"(up to {np.max(gaps):.1f}) over all runs: the paper's protocol reports the optimistic number."
+        )
+    seeds = {len(runs) for a in tasks.values() for runs in a.values()}
+    if max(seeds, default=0) < 3:
+        lines.append("- Fewer than 3 seeds per cell: the confidence intervals are not informative; read trends only.")
+    return lines
+
+
+def _group_section(
+    config: Config, key: tuple[str, str], tasks: dict, out_dir: Path, img_dir: Path, options: argparse.Namespace
+) -> list[str]:
+    profile, source = key
+    stem = f"{profile}_{source}"
+    first = next(iter(next(iter(tasks.values())).values()))[0]
+    budget = first.get("budget", {})
+    lines = [f"## Profile `{profile}`, source `{source}`", ""]
+    if profile in config.profiles:
+        lines += [config.profiles[profile].description, ""]
+    lines += [
+        f"Budget: {budget.get('density_steps')} steps per density estimator, {budget.get('updates')} policy updates "
+        f"(batch {budget.get('batch_size')}), {budget.get('eval_episodes')} episodes every "
+        f"{budget.get('eval_every')} updates; final score = mean of the last {budget.get('final_window')} evaluations.",
+        "",
+        "### Final score, mean ± std over seeds (the headline)",
+        "",
+        *overview_table(config, tasks),
+        "",
+        f"### {MAX_LABEL[0].upper() + MAX_LABEL[1:]}, mean ± std over seeds",
+        "",
+        *overview_table(config, tasks, key="max_score"),
+        "",
+        "### What the numbers say",
+        "",
+        *findings(tasks),
+        "",
+    ]
+    lines += _aggregate_section(config, tasks, img_dir / f"aggregate_{stem}.png", options)
+    plot_curves(config, source, tasks, img_dir / f"curves_{stem}.png")
+    lines += ["### Learning curves", "", f"![learning curves](img/curves_{stem}.png)", ""]
+    if plot_action_tsne(out_dir, tasks, img_dir / f"actions_tsne_{stem}.png", options.tsne_points):
+        lines += [
+            "### Actions on the expert states (the paper's Figure 2 analogue)",
+            "",
+            "t-SNE of the expert's actions and of the policies' actions on the same expert states (seed of the "
+            "first ADR run), with a Gaussian KDE of each group; `action MSE on D* states` in the tables is the "
+            "same comparison as a number.",
+            "",
+            f"![actions t-SNE](img/actions_tsne_{stem}.png)",
+            "",
+        ]
+    lines += ["### Per task", ""]
+    for task, algorithms in tasks.items():
+        record = next(iter(algorithms.values()))[0]
+        lines += [
+            f"#### {task}",
+            "",
+            f"D^ = `{record['dataset']}`, D* = the {record['n_demos']} best episodes of `{record['demonstrations']}`; "
+            f"reference scores (random, expert) = ({record['reference'][0]:.1f}, {record['reference'][1]:.1f}).",
+            "",
+            *task_table(config, source, task, algorithms),
+            "",
+        ]
+        final_logs = config.published.get("adr_final_from_logs", {}).get(task)
+        if final_logs is not None:
+            lines += [f"The authors' released logs for this task: mean of the last 10 evaluations = {final_logs}.", ""]
+    return lines
+
+
+def _aggregate_section(config: Config, tasks: dict, path: Path, options: argparse.Namespace) -> list[str]:
+    common, matrices = score_matrices(tasks)
+    if not matrices:
+        return []
+    matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
+    engine_name, engine = interval_engine()
+    aggregated = aggregates(matrices, options.reps, engine)
+    improved = improvements(matrices, options.reps, engine)
+    plot_aggregates(aggregated, improved, path)
+    lines = [
+        "### Aggregates over tasks",
+        "",
+        f"Final scores on the {len(common)} task(s) every algorithm has ({', '.join(common)}); 95% CIs from "
+        f"{options.reps} stratified-bootstrap resamples ({engine_name}).",
+        "",
+        "| algorithm | IQM [95% CI] | mean [95% CI] | runs per task |",
+        "|---|---|---|---|",
+    ]
+    for name, values in aggregated.items():
+        iqm, mean = values["iqm"], values["mean"]
+        lines.append(
+            f"| {display_name(name)} | {iqm[0]:.1f} [{iqm[1]:.1f}, {iqm[2]:.1f}] | {mean[0]:.1f} "
+            f"[{mean[1]:.1f}, {mean[2]:.1f}] | {matrices[name].shape[0]} |"
+        )
+    if improved:
+        lines += ["", "| probability of improvement | P [95% CI] |", "|---|---|"]
+        lines += [f"| P({x} > {display_name(y)}) | {v[0]:.2f} [{v[1]:.2f}, {v[2]:.2f}] |" for x, y, v in improved]
+    return [*lines, "", f"![aggregates](img/{path.name})", ""]
+
+
+def _commit_label(record: dict) -> str:
+    return str(record.get("git_commit", "unknown"))[:12] + (" (dirty)" if record.get("git_dirty") else "")
+
+
+def results_markdown(records: Records, config: Config, results_path: Path, out: Path, options) -> str:
+    """The whole of docs/results.md."""
+    img_dir = out / "img"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    info = machine()
+    commits = sorted({_commit_label(r) for r in records})
+    commands = sorted({r["command"] for r in records if r.get("command")})
+    lines = [
+        "# Benchmark results",
+        "",
+        f"Generated {time.strftime('%Y-%m-%d %H:%M %Z')} by `{options.command}` from `{results_path}` "
+        f"({len(records)} runs).",
+        "",
+        f"Machine: {info['platform']}, {info['processor']}, {info['cpus']} CPUs ({info['nproc']} usable, `nproc`), "
+        f"Python {info['python']}. Commits of the runs: {', '.join(commits)}.",
+        "",
+        "Commands that produced the runs:",
+        "",
+        *[f"    {command}" for command in commands],
+        "",
+        "How to read this:",
+        "",
+        "- **Final score** (the headline) = mean D4RL-normalised score (x100, with the dataset's reference scores) "
+        "of the last evaluations of a run, mean ± std over seeds. Each evaluation = deterministic episodes.",
+        f"- **{MAX_LABEL}** = the maximum over all evaluations of a run (what the paper's tables average): an "
+        "optimistic number, shown only as a secondary column (DESIGN.md section 4).",
+        "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
+        "training. Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
+        "ones): context, not a like-for-like comparison.",
+        '- `bc_all (= adr_no_dwr)`: unweighted regression on D is BC on D, so the "without DWR" ablation and the '
+        "BC-on-D baseline are one set of runs.",
+        "- Oracle offline RL with the true rewards (IQL / CQL) was not run: d3rlpy 2.8 pins gymnasium 1.0.0, which "
+        "this environment (gymnasium 1.4) cannot share.",
+        "",
+    ]
+    out_dir = results_path.parent
+    for key, tasks in sorted(group_records(records).items()):
+        lines += _group_section(config, key, tasks, out_dir, img_dir, options)
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description="Write docs/results.md and docs/img/*.png from runs.jsonl.")
+    parser.add_argument("--results", default="results/runs.jsonl", help="the runs.jsonl of run_all.py")
+    parser.add_argument("--out", default="docs", help="folder for results.md (figures go to OUT/img/)")
+    parser.add_argument("--profile", nargs="+", default=None, help="only these profiles")
+    parser.add_argument("--source", nargs="+", default=None, help="only these sources")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--tsne-points", type=int, default=1000, help="points per t-SNE panel (all groups)")
+    parser.add_argument("--config-dir", default=str(CONFIG_DIR), help="folder of the YAML configs")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import shlex
+
+    options = build_parser().parse_args(argv)
+    options.command = shlex.join(["python", "benchmarks/report.py", *(sys.argv[1:] if argv is None else argv)])
+    results_path = Path(options.results)
+    records = latest_records(read_records(results_path))
+    if options.profile:
+        records = [r for r in records if r["profile"] in options.profile]
+    if options.source:
+        records = [r for r in records if r.get("source") in options.source]
+    if not records:
+        print(f"report.py: no finished runs in {results_path} (for the selection)", file=sys.stderr)
+        return 1
+    out = Path(options.out)
+    text = results_markdown(records, load_config(options.config_dir), results_path, out, options)
+    atomic_write_text(out / "results.md", text)
+    print(f"wrote {out / 'results.md'} and figures in {out / 'img'}/ from {len(records)} runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

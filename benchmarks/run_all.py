@@ -1,0 +1,274 @@
+"""Run the paper's benchmark (or a slice of it) and record every finished run in ``<out>/runs.jsonl``.
+
+With no arguments it runs the ``quick`` profile on the embedded Hopper datasets (made on first use, no
+download): ADR against BC in a few minutes on 2 cores, then prints and saves a small results table::
+
+    python benchmarks/run_all.py
+    python benchmarks/run_all.py --profile standard --source local --tasks 'hopper-*' 'halfcheetah-*' --jobs 2
+    python benchmarks/run_all.py --profile standard --backend ray --address auto
+    python benchmarks/report.py --results results/runs.jsonl --out docs/
+
+Tasks, profiles (budgets) and algorithms live in ``benchmarks/configs/*.yaml``. The protocol (DESIGN.md section 4):
+evaluate every ``eval_every`` policy updates with ``eval_episodes`` episodes, keep every evaluation; the headline is
+the final score (mean of the last 5 evaluations, D4RL-normalised x100), the max over evaluations (the paper's
+protocol) is kept beside it. A rerun skips finished runs; a killed run resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+# ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
+import argparse
+import os
+import shlex
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _bench_config import (
+    CONFIG_DIR,
+    Config,
+    ConfigError,
+    Plan,
+    RunJob,
+    Task,
+    load_config,
+    make_plan,
+    resolve_algorithms,
+    select_tasks,
+)
+from _bench_exec import interrupt_message, make_executor, run_plan
+from _bench_io import append_record, atomic_write_text, read_records
+
+DEFAULT_PROFILE = "quick"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        description="Run ADR and its baselines on the paper's tasks; one JSON line per finished run in OUT/runs.jsonl.",
+    )
+    parser.add_argument("--profile", default=DEFAULT_PROFILE, help="budget from configs/profiles.yaml (default quick)")
+    parser.add_argument("--source", default=None, help="local | minari | embedded | synthetic (default: the profile's)")
+    parser.add_argument("--tasks", nargs="+", default=None, help="task / task-list names or globs (default: profile's)")
+    parser.add_argument("--algorithms", nargs="+", default=None, help="algorithm names (default: the profile's)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="seeds (default: the profile's)")
+    parser.add_argument("--out", default="results", help="output folder (default results/)")
+    parser.add_argument("--jobs", type=int, default=None, help="parallel runs (default 1 locally; Ray: all its CPUs)")
+    parser.add_argument("--backend", choices=["local", "ray"], default="local", help="local pool (default) or ray")
+    parser.add_argument("--address", default=None, help="address of an existing Ray cluster (e.g. auto)")
+    parser.add_argument("--config-dir", default=str(CONFIG_DIR), help="YAML configs (default benchmarks/configs)")
+    parser.add_argument("--suite-file", nargs="+", default=[], help="extra task-list YAML files")
+    parser.add_argument("--keep-checkpoints", action="store_true", help="keep finished runs' last checkpoint (model)")
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+# ------------------------------------------------------------------------------------------------ datasets
+def _missing_ids(task: Task) -> list[str]:
+    from sb3_adr.datasets.writer import dataset_exists
+
+    return [dataset_id for dataset_id in task.dataset_ids if not dataset_exists(dataset_id)]
+
+
+def _make_datasets(task: Task) -> None:
+    """Create a task's missing datasets with its task list's maker (embedded / synthetic)."""
+    prefix = task.dataset.split("/")[0]
+    if task.maker == "embedded":
+        try:
+            from sb3_adr.datasets.embedded import make_embedded_datasets
+        except ImportError as error:
+            raise SystemExit(f"sb3_adr.datasets.embedded is unavailable ({error}); cannot make {task.name}") from error
+        print(f"making the embedded datasets under {prefix}/ (once; about a minute) ...", flush=True)
+        make_embedded_datasets(prefix=prefix, progress=True)
+    elif task.maker == "synthetic":
+        try:
+            from sb3_adr.datasets.synthetic import make_synthetic_datasets
+        except ImportError as error:
+            raise SystemExit(f"sb3_adr.datasets.synthetic is unavailable ({error}); cannot make {task.name}") from error
+        print(f"making the synthetic {task.env_id} datasets under {prefix}/ ...", flush=True)
+        make_synthetic_datasets(task.env_id, prefix=prefix, progress=True)
+
+
+def _download(task: Task) -> str | None:
+    """Download a ``--source minari`` task's missing datasets; the reason it cannot run, or ``None``."""
+    from sb3_adr.data import DatasetNotFoundError, resolve_dataset
+
+    for role, dataset_id in [("dataset", task.dataset), ("demonstrations", task.demonstrations)]:
+        try:
+            resolve_dataset(dataset_id, role, download=True)
+        except DatasetNotFoundError as error:
+            return str(error)
+    return None
+
+
+def prepare_datasets(tasks: list[Task]) -> tuple[list[Task], dict[str, str]]:
+    """Tasks whose data is there (made on the spot where a maker exists), and why the others are skipped.
+
+    ``--source minari`` datasets are downloaded here, once, before any worker starts (where the network allows).
+    """
+    ready, skipped = [], {}
+    made: set[tuple[str | None, str]] = set()
+    for task in tasks:
+        if task.source == "minari":
+            error = _download(task)
+            if error:
+                skipped[task.name] = error
+            else:
+                ready.append(task)
+            continue
+        missing = _missing_ids(task)
+        if missing and task.maker and (task.maker, task.env_id) not in made:
+            made.add((task.maker, task.env_id))
+            _make_datasets(task)
+            missing = _missing_ids(task)
+        if missing:
+            hint = (task.hint or "").format(env_id=task.env_id, dataset_id=missing[0])
+            skipped[task.name] = f"missing dataset(s) {missing}" + (f": {hint}" if hint else "")
+            continue
+        ready.append(task)
+    return ready, skipped
+
+
+# ------------------------------------------------------------------------------------------------ planning
+def _command(argv: Sequence[str] | None) -> str:
+    args = list(sys.argv[1:] if argv is None else argv)
+    return shlex.join(["python", "benchmarks/run_all.py", *args])
+
+
+def plan_from_args(args: argparse.Namespace, config: Config, command: str) -> tuple[Plan, dict[str, str], str]:
+    """Every run of the selection whose task is available with the chosen source (datasets not checked yet)."""
+    if args.profile not in config.profiles:
+        raise ConfigError(f"Unknown --profile {args.profile!r}; choose from {sorted(config.profiles)}.")
+    profile = config.profiles[args.profile]
+    source = args.source or profile.source
+    tasks = select_tasks(config, source, args.tasks or profile.tasks)
+    algorithms = resolve_algorithms(config, args.algorithms or profile.algorithms)
+    seeds = args.seeds if args.seeds is not None else list(profile.seeds)
+    available = [task for task in tasks if not task.unavailable]
+    skipped = {
+        task.name: f"unavailable with --source {source}: {task.unavailable}" for task in tasks if task.unavailable
+    }
+    return make_plan(available, algorithms, seeds, profile, args.out, command), skipped, source
+
+
+def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
+    """The runs (and density jobs) of ``plan`` on these tasks only."""
+    names = {task.name for task in tasks}
+    return Plan(
+        runs=[run for run in plan.runs if run.task.name in names],
+        density_jobs=[job for job in plan.density_jobs if job.task.name in names],
+    )
+
+
+def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
+    """Remove runs that already have a record (same key); warn when their settings have changed since."""
+    finished = {record.get("key"): record for record in records}
+    todo = []
+    for run in plan.runs:
+        record = finished.get(run.key)
+        if record is None:
+            todo.append(run)
+        elif record.get("settings_hash") != run.settings_hash:
+            print(
+                f"warning: {run.key} is finished in runs.jsonl with other settings ({record.get('settings_hash')} "
+                f"!= {run.settings_hash}); kept as it is: use a new profile name or another --out to rerun it",
+                file=sys.stderr,
+            )
+    needed = {run.density.key for run in todo if run.density is not None}
+    density_jobs = [job for job in plan.density_jobs if job.key in needed]
+    return Plan(runs=todo, density_jobs=density_jobs), len(plan.runs) - len(todo)
+
+
+# ------------------------------------------------------------------------------------------------ running
+def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[str, str]:
+    """Run the plan with a progress bar over runs; append each record as it arrives; return the failures."""
+    from _bench_worker import execute
+    from tqdm.auto import tqdm
+
+    executor = make_executor(execute, args.backend, args.jobs, args.address)
+    bar = tqdm(total=len(plan.runs), unit="run", disable=args.no_progress, dynamic_ncols=True, file=sys.stdout)
+    density_done = [0]
+
+    def on_record(record: dict) -> None:
+        append_record(runs_path, record)
+        if not args.keep_checkpoints:  # the record is durable now; the checkpoint (~10 MB) is not needed
+            shutil.rmtree(Path(args.out) / "checkpoints" / record["key"], ignore_errors=True)
+        bar.write(
+            f"{record['task']:<28} {record['algorithm']:<18} seed {record['seed']}: final {record['final_score']:7.2f}"
+            f"  max {record['max_score']:7.2f}  ({record['wall_s']:.0f} s)"
+        )
+        bar.update(1)
+
+    def on_failure(job, message: str) -> None:
+        folder = job.key if isinstance(job, RunJob) else f"density__{job.key}"
+        bar.write(f"FAILED {job.key}: {message}  (log: {Path(args.out) / 'logs' / folder})")
+        if isinstance(job, RunJob):
+            bar.update(1)
+
+    def on_density(result: dict) -> None:
+        density_done[0] += 1
+        bar.set_postfix_str(f"density {density_done[0]}/{len(plan.density_jobs)}")
+
+    try:
+        outcome = run_plan(plan, executor, on_record, on_failure, on_density)
+    except KeyboardInterrupt:
+        bar.close()
+        print(interrupt_message(), file=sys.stderr)
+        raise
+    finally:
+        executor.shutdown()
+    bar.close()
+    return outcome.failures
+
+
+def write_summary(runs_path: Path, profile: str, source: str, out_dir: Path, config: Config) -> str:
+    """The per-task table of this profile and source, saved as ``<out>/summary.md``."""
+    from report import summary_markdown
+
+    text = summary_markdown(read_records(runs_path), profile, source, config)
+    atomic_write_text(out_dir / "summary.md", text)
+    return text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    command = _command(argv)
+    try:
+        config = load_config(args.config_dir, args.suite_file)
+        plan, skipped, source = plan_from_args(args, config, command)
+    except ConfigError as error:
+        print(f"run_all.py: error: {error}", file=sys.stderr)
+        return 2
+    out_dir = Path(args.out)
+    runs_path = out_dir / "runs.jsonl"
+    plan, n_finished = drop_finished(plan, read_records(runs_path))
+    if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
+        ready, missing = prepare_datasets(list({run.task.name: run.task for run in plan.runs}.values()))
+        plan, skipped = restrict_plan(plan, ready), {**skipped, **missing}
+    for name, reason in skipped.items():
+        print(f"skipping {name}: {reason}")
+    print(
+        f"profile {args.profile}, source {source}: {len(plan.runs)} runs to do, {n_finished} already finished, "
+        f"{len(plan.density_jobs)} density jobs; output in {out_dir}/"
+    )
+    if args.dry_run:
+        for run in plan.runs:
+            print(f"  {run.key}" + (f"  (density {run.density.key})" if run.density else ""))
+        return 0
+    start = time.time()
+    failures = execute_plan(plan, args, runs_path) if plan.runs else {}
+    print(f"\n{write_summary(runs_path, args.profile, source, out_dir, config)}")
+    print(f"wall time {time.time() - start:.0f} s; records in {runs_path}; table in {out_dir / 'summary.md'}")
+    if failures:
+        print(f"{len(failures)} job(s) failed: {', '.join(failures)}; see {out_dir / 'logs'}/", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+    sys.exit(main())

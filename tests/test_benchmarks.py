@@ -1,0 +1,264 @@
+"""benchmarks/run_all.py and benchmarks/report.py on tiny self-made Hopper datasets (the ``smoke`` profile).
+
+Each test is a property users rely on: the records carry the protocol's fields (final score as the headline, the
+max over training beside it), a rerun skips finished runs, a killed run resumes from its checkpoint *exactly*,
+a truncated last line of runs.jsonl does not corrupt later appends, the report writes its tables and figures,
+and the process-pool and Ray backends give the same kind of records. ``benchmarks/`` is not a package: its
+modules are imported from that folder, as ``run_all.py`` itself does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH_DIR))
+
+import _bench_config  # noqa: E402
+import _bench_io  # noqa: E402
+import _bench_worker  # noqa: E402
+import report  # noqa: E402
+import run_all  # noqa: E402
+
+HOPPER_REF = (-20.0, 3234.0)
+ALGORITHMS = ["adr_upper_bound", "adr_density_ratio", "bc_all", "bc_demos"]
+# The test task is called hopper-medium (under its own source "tiny") so that the report puts the paper's
+# published hopper-medium number beside it.
+SUITE = """
+suite: tiny
+defaults: {domain: gym_mujoco, n_demos: 2}
+tasks:
+  hopper-medium:
+    env_id: Hopper-v5
+    tiny: {dataset: tiny/hopper/medium-v0, demonstrations: tiny/hopper/expert-v0}
+"""
+
+
+def _controller(obs: np.ndarray) -> np.ndarray:
+    """A fixed smooth controller: D* that differs from the random D^ in a learnable way."""
+    return np.clip(np.tanh(obs[2:5] * 2.0), -1.0, 1.0).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """A temporary Minari root with the tiny datasets, and the task list that points at them."""
+    from sb3_adr.datasets import collect_episodes, write_dataset
+
+    root = tmp_path_factory.mktemp("bench")
+    patch = pytest.MonkeyPatch()
+    patch.setenv("MINARI_DATASETS_PATH", str(root / "datasets"))
+    patch.setenv("HF_HUB_OFFLINE", "1")
+    for dataset_id, policy, budget in [
+        ("tiny/hopper/medium-v0", None, {"n_transitions": 600}),
+        ("tiny/hopper/expert-v0", _controller, {"n_episodes": 3}),
+    ]:
+        episodes = collect_episodes("Hopper-v5", policy, seed=len(dataset_id), **budget)
+        low, high = HOPPER_REF
+        write_dataset(
+            dataset_id, episodes, env_id="Hopper-v5", ref_min_score=low, ref_max_score=high, description="test",
+            algorithm_name="random" if policy is None else "controller",
+        )  # fmt: skip
+    suite = root / "tiny_suite.yaml"
+    suite.write_text(SUITE)
+    yield {"root": root, "suite": str(suite)}
+    patch.undo()
+
+
+def _args(bench, out: Path, *extra: str) -> list[str]:
+    return [
+        "--profile", "smoke", "--source", "tiny", "--tasks", "hopper-*", "--suite-file", bench["suite"],
+        "--out", str(out), "--no-progress", *extra,
+    ]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def first_run(bench):
+    """One smoke run of ADR (two objectives sharing one pair of estimators) and both BC baselines."""
+    out = bench["root"] / "results"
+    assert run_all.main(_args(bench, out, "--algorithms", *ALGORITHMS)) == 0
+    return out
+
+
+def _records(out: Path) -> list[dict]:
+    return _bench_io.read_records(out / "runs.jsonl")
+
+
+# ------------------------------------------------------------------------------------------------ configs
+def test_configs_define_the_papers_tasks_and_budgets():
+    config = _bench_config.load_config()
+    gym = config.suites["gym_mujoco"]
+    assert len(gym) == 12 and len(config.suites["adroit"]) == 8 and len(config.suites["kitchen"]) == 3
+    for name in gym:
+        local, minari = config.tasks[(name, "local")], config.tasks[(name, "minari")]
+        assert local.n_demos == 5 and local.demonstrations.endswith("/expert-v0") and local.unavailable is None
+        assert (minari.unavailable is None) == name.endswith("-medium")
+        assert local.paper_objective == ("weighted" if name == "halfcheetah-medium-replay" else "upper_bound")
+    door = config.tasks[("door-human", "minari")]
+    assert door.n_demos == 1 and door.success_rate and door.dataset == door.demonstrations == "D4RL/door/human-v2"
+    assert config.tasks[("kitchen-mixed", "local")].reference == (0.0, 4.0)
+    published = config.published["adr"]
+    assert set(published) == set(gym) | set(config.suites["adroit"]) | set(config.suites["kitchen"])
+    assert published["hopper-medium-expert"] == [109.1, 3.2] and published["pen-human"] == [120.6, 10.3]
+    paper = config.profiles["paper"]
+    assert (paper.density_steps, paper.updates, paper.batch_size, paper.seeds) == (100_000, 500_000, 64, (0, 2, 4, 6))
+    assert config.profiles["standard"].seeds == (0, 2, 4, 6)
+    assert run_all.DEFAULT_PROFILE == "quick" and config.profiles["quick"].source == "embedded"
+    assert {("hopper-medium", "embedded"), ("hopper-medium-expert", "embedded")} <= set(config.tasks)
+
+
+def test_plan_trains_estimators_once_per_task_seed_and_lambda():
+    config = _bench_config.load_config()
+    tasks = _bench_config.select_tasks(config, "local", ["hopper-medium"])
+    algorithms = _bench_config.resolve_algorithms(config, list(config.algorithms))
+    names = [a.name for a in algorithms]
+    assert "adr_no_dwr" not in names and names.count("bc_all") == 1  # without DWR = BC on D, run once
+    plan = _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["standard"], "out")
+    assert len(plan.runs) == 2 * len(algorithms)
+    assert sorted((job.ade_weight, job.seed) for job in plan.density_jobs) == [(0.0, 0), (0.0, 2), (1.0, 0), (1.0, 2)]
+    by_name = {run.algorithm.name: run for run in plan.runs if run.seed == 0}
+    assert by_name["bc_all"].density is None and by_name["bc_demos"].density is None
+    assert by_name["adr_upper_bound"].density is by_name["adr_weighted"].density is by_name["adr_max_ade"].density
+    assert by_name["adr_no_ade"].density.ade_weight == 0.0
+
+
+def test_dry_run_of_the_paper_profile_marks_tasks_missing_from_the_official_remote(capsys):
+    assert run_all.main(["--profile", "paper", "--source", "minari", "--tasks", "hopper-*", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "skipping hopper-medium-replay: unavailable" in out and "skipping hopper-medium-expert" in out
+    assert "paper__minari__hopper-medium__adr_upper_bound__s6" in out
+
+
+def test_missing_local_dataset_is_skipped_with_how_to_make_it(bench, tmp_path, capsys):
+    args = ["--profile", "smoke", "--source", "local", "--tasks", "walker2d-medium", "--out", str(tmp_path)]
+    assert run_all.main([*args, "--no-progress"]) == 0
+    assert "sb3-adr datasets make Walker2d-v5" in capsys.readouterr().out
+
+
+def test_unknown_task_pattern_is_an_error_that_lists_the_tasks(capsys):
+    assert run_all.main(["--source", "local", "--tasks", "no-such-task*", "--dry-run"]) == 2
+    assert "hopper-medium" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------------ runs.jsonl
+def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
+    records = _records(first_run)
+    assert sorted(r["algorithm"] for r in records) == sorted(ALGORITHMS)
+    for record in records:
+        updates = [update for update, _ in record["evaluations"]]
+        scores = [score for _, score in record["evaluations"]]
+        assert updates == [50, 100, 150, 200]  # every evaluation is kept
+        assert record["final_score"] == pytest.approx(np.mean(scores[-2:]))  # smoke: final window of 2
+        assert record["max_score"] == pytest.approx(max(scores))
+        assert record["max_score_protocol"] == "max over evaluations (the paper's protocol)"
+        identity = (record["task"], record["seed"], record["profile"], record["source"])
+        assert identity == ("hopper-medium", 0, "smoke", "tiny")
+        assert record["wall_s"] > 0 and record["git_commit"] and record["resumed"] == 0
+        assert (first_run / record["actions_file"]).exists()
+        assert (first_run / "logs" / record["key"] / "run.log").exists()
+        assert not (first_run / "checkpoints" / record["key"]).exists()  # removed once the record is durable
+    by_name = {r["algorithm"]: r for r in records}
+    assert by_name["adr_upper_bound"]["density_file"] == by_name["adr_density_ratio"]["density_file"]
+    assert len([p for p in (first_run / "density").glob("*.pt") if not p.name.endswith(".weights.pt")]) == 1
+    assert len(list((first_run / "density").glob("*.weights.pt"))) == 1  # W, computed once for both objectives
+    assert "density_file" not in by_name["bc_all"] and by_name["bc_demos"]["policy_data"] == "demonstrations"
+    assert "| hopper-medium | paper ADR (published) |" in (first_run / "summary.md").read_text()
+
+
+def test_rerun_skips_finished_runs(bench, first_run, capsys):
+    lines_before = (first_run / "runs.jsonl").read_text().count("\n")
+    assert run_all.main(_args(bench, first_run, "--algorithms", *ALGORITHMS)) == 0
+    assert "0 runs to do, 4 already finished" in capsys.readouterr().out
+    assert (first_run / "runs.jsonl").read_text().count("\n") == lines_before
+
+
+def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, first_run, tmp_path):
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound"])
+    plan = _bench_config.make_plan(tasks, algorithms, [0], config.profiles["smoke"], tmp_path)
+    _bench_worker.train_density(plan.density_jobs[0])
+    # Simulate a kill after the first evaluation: the run stops with only its checkpoint written.
+    assert _bench_worker.train_run(plan.runs[0], max_evaluations=1) is None
+    checkpoint = _bench_io.latest_checkpoint(tmp_path / "checkpoints" / plan.runs[0].key)
+    assert checkpoint.name == "step_0000000050"
+    assert len(json.loads((checkpoint / "state.json").read_text())["evaluations"]) == 1
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "adr_upper_bound")) == 0
+    (resumed,) = _records(tmp_path)
+    uninterrupted = next(r for r in _records(first_run) if r["algorithm"] == "adr_upper_bound")
+    assert resumed["resumed"] == 1
+    assert resumed["evaluations"] == uninterrupted["evaluations"]
+
+
+def test_append_survives_a_truncated_last_line(tmp_path):
+    path = tmp_path / "runs.jsonl"
+    _bench_io.append_record(path, {"key": "a", "final_score": 1.0})
+    _bench_io.append_record(path, {"key": "b", "final_score": 2.0})
+    text = path.read_bytes()
+    path.write_bytes(text[: len(text) - 7])  # a kill in the middle of writing "b"
+    with pytest.warns(UserWarning, match="last line"):
+        assert [r["key"] for r in _bench_io.read_records(path)] == ["a"]
+    _bench_io.append_record(path, {"key": "c", "final_score": 3.0})
+    with pytest.warns(UserWarning, match="line 2"):
+        assert [r["key"] for r in _bench_io.read_records(path)] == ["a", "c"]
+
+
+# ------------------------------------------------------------------------------------------------ report
+def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run, tmp_path):
+    docs = tmp_path / "docs"
+    args = ["--results", str(first_run / "runs.jsonl"), "--out", str(docs), "--reps", "200", "--tsne-points", "90"]
+    assert report.main(args) == 0
+    text = (docs / "results.md").read_text()
+    assert "final score (mean of last 2 evals)" in text and "max over training (paper's protocol)" in text
+    assert "69.0 ± 1.1" in text  # the paper's hopper-medium ADR number, beside adr_upper_bound
+    assert "IQM [95% CI]" in text and "P(adr_upper_bound > bc_all (= adr_no_dwr))" in text
+    assert "does **not** beat" in text or "on 1 of 1 tasks" in text
+    assert "python benchmarks/run_all.py --profile smoke" in text and "CPUs" in text
+    for name in ("curves", "aggregate", "actions_tsne"):
+        assert (docs / "img" / f"{name}_smoke_tiny.png").stat().st_size > 1000
+
+
+def test_own_stratified_bootstrap_resamples_within_tasks():
+    scores = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0]])
+    samples = report._stratified_bootstrap([scores], lambda x: np.array([x[:, 0].max(), x[:, 1].min()]), 50, 0)
+    assert set(samples[:, 0]) <= {0.0, 1.0, 2.0} and set(samples[:, 1]) <= {10.0, 11.0, 12.0}
+
+
+# ------------------------------------------------------------------------------------------------ backends
+def test_process_pool_backend_runs_jobs_in_parallel_workers(bench, tmp_path):
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "bc_all", "bc_demos", "--jobs", "2")) == 0
+    records = _records(tmp_path)
+    assert sorted(r["algorithm"] for r in records) == ["bc_all", "bc_demos"]
+    assert os.getpid() not in {r["pid"] for r in records}
+
+
+@pytest.mark.ray
+def test_ray_backend_on_a_local_instance(bench, tmp_path):
+    pytest.importorskip("ray")
+    args = _args(bench, tmp_path, "--algorithms", "adr_upper_bound", "bc_all", "--backend", "ray", "--jobs", "2")
+    assert run_all.main(args) == 0
+    records = {r["algorithm"]: r for r in _records(tmp_path)}
+    assert set(records) == {"adr_upper_bound", "bc_all"}
+    assert len(records["adr_upper_bound"]["evaluations"]) == 4
+
+
+@pytest.mark.slow
+def test_adroit_task_records_the_success_rate(bench, tmp_path):
+    from sb3_adr.datasets import collect_episodes, write_dataset
+
+    episodes = collect_episodes("AdroitHandDoor-v1", None, n_episodes=2, seed=0)
+    write_dataset("tiny/door/human-v0", episodes, env_id="AdroitHandDoor-v1", ref_min_score=-56.5, ref_max_score=2880.6)
+    suite = tmp_path / "door.yaml"
+    suite.write_text(
+        "suite: tinydoor\ndefaults: {domain: adroit, n_demos: 1, success_rate: true}\ntasks:\n  door-human:\n"
+        "    env_id: AdroitHandDoor-v1\n    tiny: {dataset: tiny/door/human-v0, demonstrations: tiny/door/human-v0}\n"
+    )
+    args = ["--profile", "smoke", "--source", "tiny", "--tasks", "door-*", "--suite-file", str(suite)]
+    assert run_all.main([*args, "--algorithms", "bc_all", "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    (record,) = _records(tmp_path / "out")
+    assert len(record["success_rates"]) == 4 and 0.0 <= record["final_success_rate"] <= 1.0
