@@ -1,0 +1,198 @@
+"""Steps per second of each ADR phase, beside the public code's loop structure measured in the same run.
+
+    python benchmarks/throughput.py                      # Hopper-sized data (obs 11, act 3, 1M + 5k)
+    python benchmarks/throughput.py --obs-dim 17 --act-dim 6 --dataset-size 2000000 --memory
+
+Prints one JSON object: our phases (estimator pretraining in iterations/s, both estimators; weight computation
+in samples/s; policy updates/s), the same for ``benchmarks/reference_loop.py`` (the public code's structure:
+estimators re-run on every batch, an actor update every 2nd iteration), the projected wall time of the paper's
+budget (1e5 estimator iterations, W for all of D, 5e5 policy updates) for both, their ratios, and with
+``--memory`` the peak resident memory of a process that holds the dataset for training (measured in a fresh
+subprocess so nothing else counts). Rates are medians over ``--repeats`` after a warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+
+PAPER_DENSITY_ITERS = 100_000
+PAPER_POLICY_UPDATES = 500_000
+
+
+def synthetic_model(obs_dim: int, act_dim: int, dataset_size: int, demo_size: int, device: str, **kwargs: Any):
+    """An ADR on random arrays of the given sizes (no Minari, no env): what is timed is the algorithm only."""
+    from gymnasium import spaces
+    from stable_baselines3.common.logger import configure
+
+    from sb3_adr import ADR
+    from sb3_adr.data import TransitionSet
+
+    rng = np.random.default_rng(0)
+
+    def transitions(n: int) -> TransitionSet:
+        obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+        actions = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+        return TransitionSet(obs, actions, np.zeros(1), np.array([n]), "synthetic")
+
+    model = ADR(env=None, _init_setup_model=False, seed=0, device=device, density_log_interval=10**9, **kwargs)
+    model.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    model.action_space = spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+    model.dataset_observation_space = model.observation_space
+    model._data = {"suboptimal": transitions(dataset_size), "expert": transitions(demo_size)}
+    model._setup_model()
+    model.set_logger(configure(None, []))
+    return model
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        th.cuda.synchronize()
+
+
+def _median_rate(run, count: int, repeats: int, device: str) -> tuple[float, list[float]]:
+    rates = []
+    for _ in range(repeats):
+        _sync(device)
+        start = time.perf_counter()
+        run()
+        _sync(device)
+        rates.append(count / (time.perf_counter() - start))
+    return statistics.median(rates), rates
+
+
+def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
+    """Rates of our three phases on synthetic data of the given sizes."""
+    model = synthetic_model(
+        args.obs_dim,
+        args.act_dim,
+        args.dataset_size,
+        args.demo_size,
+        args.device,
+        density_steps=args.density_iters,
+        density_precision=args.precision,
+    )
+    model.density_steps = 10
+    model.pretrain_density()  # warm-up
+    model.density_steps = args.density_iters
+    density_rate, density_rates = _median_rate(model.pretrain_density, args.density_iters, args.repeats, args.device)
+    obs, actions = model._observations[: args.weight_samples], model._actions[: args.weight_samples]
+    weight_rate, weight_rates = _median_rate(
+        lambda: model.density_weight(obs, actions), len(actions), args.repeats, args.device
+    )
+    model.learn(200, log_interval=10**9)  # warm-up (also computes W for all of D once)
+    policy_rate, policy_rates = _median_rate(
+        lambda: model.learn(args.policy_updates, log_interval=10**9), args.policy_updates, args.repeats, args.device
+    )
+    n_all = args.dataset_size + args.demo_size
+    phases = {
+        "density_projected_s": PAPER_DENSITY_ITERS / density_rate,
+        "weights_projected_s": n_all / weight_rate,
+        "policy_projected_s": PAPER_POLICY_UPDATES / policy_rate,
+    }
+    return {
+        "density_iters_per_s": density_rate,
+        "weight_samples_per_s": weight_rate,
+        "policy_updates_per_s": policy_rate,
+        **phases,
+        "projected_paper_budget_s": sum(phases.values()),
+        "repeats": {"density": density_rates, "weights": weight_rates, "policy": policy_rates},
+    }
+
+
+def measure_reference(args: argparse.Namespace) -> dict[str, Any]:
+    path = Path(__file__).with_name("reference_loop.py")
+    spec = importlib.util.spec_from_file_location("reference_loop", path)
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(module)
+    result = module.measure_reference(
+        obs_dim=args.obs_dim,
+        act_dim=args.act_dim,
+        dataset_size=args.dataset_size,
+        demo_size=args.demo_size,
+        density_iters=args.reference_density_iters,
+        policy_iters=args.reference_policy_iters,
+        repeats=args.repeats,
+        device=args.device,
+    )
+    result.pop("config", None)
+    return result
+
+
+def peak_memory(args: argparse.Namespace) -> dict[str, Any]:
+    """Peak RSS of a fresh process that builds the model, computes W for all of D and trains 100 updates."""
+    code = (
+        "import resource, sys, torch as th; sys.path.insert(0, 'benchmarks');"
+        "from throughput import synthetic_model;"
+        f"th.set_num_threads({args.threads});"
+        f"m = synthetic_model({args.obs_dim}, {args.act_dim}, {args.dataset_size}, {args.demo_size}, "
+        f"'{args.device}', density_steps=10, density_precision='{args.precision}');"
+        "m.pretrain_density(); m.learn(100, log_interval=10**9);"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    )
+    start = time.perf_counter()
+    output = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    peak_kib = int(output.stdout.strip().splitlines()[-1])
+    data_bytes = (args.dataset_size + args.demo_size) * (args.obs_dim + args.act_dim) * 4
+    return {
+        "peak_rss_mib": peak_kib / 1024,
+        "dataset_float32_mib": data_bytes / 2**20,
+        "transitions": args.dataset_size + args.demo_size,
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--obs-dim", type=int, default=11)
+    parser.add_argument("--act-dim", type=int, default=3)
+    parser.add_argument("--dataset-size", type=int, default=1_000_000, help="|D^|")
+    parser.add_argument("--demo-size", type=int, default=5_000, help="|D*| (5 episodes of 1000)")
+    parser.add_argument("--density-iters", type=int, default=200)
+    parser.add_argument("--weight-samples", type=int, default=50_000)
+    parser.add_argument("--policy-updates", type=int, default=3_000)
+    parser.add_argument("--reference-density-iters", type=int, default=100)
+    parser.add_argument("--reference-policy-iters", type=int, default=200, help="iterations = 2x actor updates")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16"])
+    parser.add_argument("--no-reference", action="store_true", help="skip the reference loop")
+    parser.add_argument("--memory", action="store_true", help="also measure peak memory in a subprocess")
+    args = parser.parse_args(argv)
+    th.set_num_threads(args.threads)
+    result: dict[str, Any] = {
+        "config": {**vars(args), "torch": th.__version__, "machine": platform.platform(), "date": time.ctime()},
+        "ours": measure_ours(args),
+    }
+    if not args.no_reference:
+        reference = measure_reference(args)
+        ours = result["ours"]
+        result["reference"] = reference
+        result["speedup"] = {
+            "density": ours["density_iters_per_s"] / reference["density_iters_per_s"],
+            "policy": ours["policy_updates_per_s"] / reference["policy_updates_per_s"],
+            "end_to_end": reference["projected_paper_budget_s"] / ours["projected_paper_budget_s"],
+        }
+    if args.memory:
+        result["memory"] = peak_memory(args)
+    result["config"]["max_rss_mib_this_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
