@@ -113,3 +113,71 @@ def test_unknown_dataset_fails_fast_and_says_how_to_get_it(minari_root):
 def test_dataset_id_without_version_is_refused(minari_root):
     with pytest.raises(ValueError, match="version suffix"):
         resolve_dataset("mujoco/hopper/medium", "dataset")
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.lists(st.integers(1, 30), min_size=1, max_size=6), st.data())
+def test_random_episode_lengths_keep_observations_aligned_with_actions(minari_root, lengths, data):
+    from minari.data_collector import EpisodeBuffer
+
+    from sb3_adr.datasets.writer import write_dataset
+    from sb3_adr.envs import TARGET_REACH_ID
+
+    rng = np.random.default_rng(len(lengths))
+    episodes = []
+    for i, length in enumerate(lengths):
+        obs = rng.uniform(-1, 1, (length + 1, 4)).astype(np.float32)
+        obs[:, 0] = i  # the episode index, to check alignment after top-k selection
+        obs[:-1, 1] = np.arange(length) / 100.0  # the step index
+        episodes.append(
+            EpisodeBuffer(
+                id=i,
+                observations=list(obs),
+                actions=list(rng.uniform(-1, 1, (length, 2)).astype(np.float32)),
+                rewards=list(rng.normal(size=length)),
+                terminations=[False] * length,
+                truncations=[False] * (length - 1) + [True],
+            )
+        )
+    write_dataset(
+        "test/reach/lengths-v0", episodes, env_id=TARGET_REACH_ID, ref_min_score=0, ref_max_score=1, force=True
+    )
+    dataset = minari.load_dataset("test/reach/lengths-v0")
+    k = data.draw(st.integers(1, len(lengths)))
+    result = load_transitions(dataset, "dataset", top_k=k)
+    returns = np.array([np.sum(ep.rewards) for ep in episodes])
+    kept = top_k_indices(returns, k)
+    assert len(result) == sum(lengths[i] for i in kept)
+    assert list(result.episode_lengths) == [lengths[i] for i in kept]
+    expected_episode = np.concatenate([np.full(lengths[i], i) for i in kept])
+    expected_step = np.concatenate([np.arange(lengths[i]) / 100.0 for i in kept])
+    np.testing.assert_array_equal(result.observations[:, 0], expected_episode)
+    np.testing.assert_allclose(result.observations[:, 1], expected_step, atol=1e-6)
+    assert result.observations.dtype == np.float32 and result.actions.dtype == np.float32
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.sampled_from([np.float64, np.float32, np.int32, np.uint8]), st.integers(1, 5), st.integers(1, 4))
+def test_flatten_batch_casts_any_numeric_dtype_to_float32(dtype, batch, dim):
+    space = spaces.Dict({"a": spaces.Box(0, 10, (dim,), dtype=dtype), "b": spaces.Box(0, 10, (2, dim), dtype=dtype)})
+    obs = {"a": np.ones((batch, dim), dtype=dtype), "b": np.full((batch, 2, dim), 3, dtype=dtype)}
+    flat = flatten_batch(space, obs)
+    assert flat.dtype == np.float32 and flat.shape == (batch, 3 * dim)
+    np.testing.assert_array_equal(flat[:, :dim], 1.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-50, 50, allow_nan=False), min_size=2, max_size=40), st.floats(0.1, 5.0))
+def test_density_ratio_weight_invariants(values, temperature):
+    import torch as th
+
+    from sb3_adr.objectives import density_ratio_weights
+
+    weight = th.tensor(values, dtype=th.float64)
+    result = density_ratio_weights(weight, temperature=temperature)
+    assert th.isfinite(result).all() and (result >= 0).all()
+    assert float(result.mean()) == pytest.approx(1.0, rel=1e-6)
+    order = th.argsort(weight)
+    assert (result[order][1:] <= result[order][:-1] + 1e-9).all(), "larger W (more sub-optimal) never weighs more"
+    shifted = density_ratio_weights(weight + 7.0, temperature=temperature)
+    np.testing.assert_allclose(result.numpy(), shifted.numpy(), rtol=1e-6, atol=1e-9)
