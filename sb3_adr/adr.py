@@ -41,6 +41,7 @@ from sb3_adr.data import (
     resolve_dataset,
 )
 from sb3_adr.density import (
+    DENSITY_ESTIMATORS,
     VAE,
     adversarial_density_term,
     chunked_log_density,
@@ -156,9 +157,10 @@ class ADR(BaseAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         check_objective(objective)
-        make_density_estimator  # noqa: B018 (validated below, by name)
-        if density_estimator not in ("vae", "vqvae"):
-            raise ValueError(f"Unknown density_estimator={density_estimator!r}: choose 'vqvae' or 'vae'.")
+        if density_estimator not in DENSITY_ESTIMATORS:
+            raise ValueError(
+                f"Unknown density_estimator={density_estimator!r}: choose one of {sorted(DENSITY_ESTIMATORS)}."
+            )
         if density_precision not in ("float32", "bfloat16"):
             raise ValueError(f"Unknown density_precision={density_precision!r}: choose 'float32' or 'bfloat16'.")
         if policy_data not in ("all", "demonstrations"):
@@ -333,9 +335,6 @@ class ADR(BaseAlgorithm):
             **self.density_kwargs,
         )
         return estimator.to(self.device)
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_data", "density_weights", "expert_density", "suboptimal_density"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         """The policy and its optimizer; the estimators only once trained (untrained ones are not worth 10 MB)."""
