@@ -260,6 +260,8 @@ class ADR(BaseAlgorithm):
         if env is None:
             env = recover_env(dataset)
         env_obs_space, env_act_space = env.observation_space, env.action_space
+        if isinstance(env, VecEnv) and hasattr(self, "dataset_observation_space"):
+            env_obs_space = self.dataset_observation_space  # an attached VecEnv shows the flattened view
         check_action_space(env_act_space, "the env")
         check_same_spaces(env_obs_space, env_act_space, dataset, "dataset", "the env")
         self.dataset_observation_space = dataset.observation_space

@@ -54,6 +54,9 @@ def test_kitchen_evaluates_on_a_flattened_env_and_survives_save_load(kitchen_mod
     loaded = ADR.load(tmp_path / "kitchen")
     obs, _ = make_env("FrankaKitchen-v1").reset(seed=1)
     np.testing.assert_allclose(loaded.predict(obs)[0], kitchen_model.predict(obs)[0], rtol=1e-5, atol=1e-6)
+    with_env = ADR.load(tmp_path / "kitchen", env=env)
+    with_env.learn(5, reset_num_timesteps=False)
+    assert with_env.num_timesteps == kitchen_model.num_timesteps + 5
 
 
 def test_adroit_door_trains_and_reports_success_rate(door_id):
