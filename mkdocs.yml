@@ -33,5 +33,7 @@ nav:
   - Getting started: getting-started.md
   - Algorithm: algorithm.md
   - Data: datasets.md
+  - Results: results.md
+  - Performance: performance.md
   - Reliability: reliability.md
   - API reference: api.md

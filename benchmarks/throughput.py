@@ -83,6 +83,7 @@ def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
         args.device,
         density_steps=args.density_iters,
         density_precision=args.precision,
+        density_estimator=args.density_estimator,
     )
     model.density_steps = 10
     model.pretrain_density()  # warm-up
@@ -139,7 +140,8 @@ def peak_memory(args: argparse.Namespace) -> dict[str, Any]:
         "from throughput import synthetic_model;"
         f"th.set_num_threads({args.threads});"
         f"m = synthetic_model({args.obs_dim}, {args.act_dim}, {args.dataset_size}, {args.demo_size}, "
-        f"'{args.device}', density_steps=10, density_precision='{args.precision}');"
+        f"'{args.device}', density_steps=10, density_precision='{args.precision}', "
+        f"density_estimator='{args.density_estimator}');"
         "m.pretrain_density(); m.learn(100, log_interval=10**9);"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
     )
@@ -170,6 +172,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--precision", default="float32", choices=["float32", "bfloat16"])
+    parser.add_argument(
+        "--density-estimator", default="vqvae", choices=["vqvae", "vae"], help="ours; the reference loop uses a VAE"
+    )
     parser.add_argument("--no-reference", action="store_true", help="skip the reference loop")
     parser.add_argument("--memory", action="store_true", help="also measure peak memory in a subprocess")
     args = parser.parse_args(argv)
