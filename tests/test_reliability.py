@@ -172,3 +172,19 @@ def test_density_file_errors(small_model, hopper_ids, tmp_path):
     fresh = make(hopper_ids)
     with pytest.raises(RuntimeError, match="pretrain_density"):
         fresh.save_density(tmp_path / "d.pt")
+
+
+def test_non_finite_density_losses_stop_pretraining_with_the_step(hopper_ids):
+    model = make(hopper_ids, density_steps=20, density_log_interval=10)
+    with th.no_grad():
+        model.suboptimal_density.decoder[0].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match=r"density pretraining at step 10.*density_learning_rate"):
+        model.pretrain_density()
+
+
+def test_density_files_are_read_without_unpickling(small_model, hopper_ids, tmp_path):
+    marker = tmp_path / "pwned"
+    th.save({"format": "sb3-adr-density/1", "expert_density": _Exploit(marker)}, tmp_path / "evil.pt")
+    with pytest.raises(ModelFileError, match="not a readable density file"):
+        make(hopper_ids, density_from=str(tmp_path / "evil.pt"))
+    assert not marker.exists()

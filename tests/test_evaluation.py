@@ -1,0 +1,46 @@
+"""Scores: D4RL normalisation, reference scores from metadata or the D4RL table, Kitchen's task count."""
+
+import minari
+import numpy as np
+import pytest
+
+from sb3_adr.evaluation import (
+    D4RL_REFERENCE_SCORES,
+    env_family,
+    kitchen_tasks_completed,
+    normalized_score,
+    reference_scores,
+)
+
+
+def test_normalized_score_is_d4rl_times_100():
+    np.testing.assert_allclose(normalized_score([0.0, 50.0, 100.0], (0.0, 100.0)), [0.0, 50.0, 100.0])
+    assert normalized_score(3234.3, D4RL_REFERENCE_SCORES["hopper"]) == pytest.approx(100.0)
+
+
+def test_reference_scores_come_from_the_dataset_metadata(hopper_ids):
+    dataset = minari.load_dataset(hopper_ids[0])
+    low, high = reference_scores(dataset)
+    assert (low, high) == (-20.0, 3234.0)
+    assert normalized_score(high, (low, high)) == pytest.approx(100.0)
+    assert float(minari.get_normalized_score(dataset, np.array(high))) == pytest.approx(1.0)
+
+
+def test_d4rl_table_is_the_fallback_with_a_warning(halfcheetah_id):
+    dataset = minari.load_dataset(halfcheetah_id)  # written without reference scores
+    with pytest.warns(UserWarning, match="older env versions"):
+        assert reference_scores(dataset) == D4RL_REFERENCE_SCORES["halfcheetah"]
+    with pytest.warns(UserWarning):
+        assert reference_scores("FrankaKitchen-v1") == (0.0, 4.0)
+    with pytest.raises(ValueError, match="No reference scores"):
+        reference_scores("Pendulum-v1")
+
+
+def test_env_families():
+    assert env_family("Hopper-v5") == "hopper" and env_family("AdroitHandDoor-v1") == "door"
+    assert env_family("CartPole-v1") is None
+
+
+def test_kitchen_task_count_counts_distinct_tasks():
+    infos = [{"step_task_completions": ["microwave"]}, {"episode_task_completions": ["microwave", "kettle"]}, {}]
+    assert kitchen_tasks_completed(infos) == 2
