@@ -75,8 +75,8 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as file:
-            write(file)
-            file.flush()
+            write(file)  # some writers (SB3's savers) close the file themselves
+        with open(tmp_name, "rb") as file:
             os.fsync(file.fileno())
         os.replace(tmp_name, path)
     except BaseException:

@@ -24,7 +24,6 @@ import os
 import re
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +36,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 from tqdm.auto import tqdm
 
 from sb3_adr.datasets.rollout import evaluate_returns, make_env
+from sb3_adr.serialization import atomic_write
 
 CHECKPOINTS_FILE = "checkpoints.jsonl"
 STATE_FILE = "state.json"
@@ -164,22 +164,12 @@ def replay_end_of(run_dir: str | Path, record: dict[str, Any]) -> int:
 # ----------------------------------------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, write: Callable[[io.BufferedWriter], None]) -> None:
-    """Write a file through ``write(file)`` to a temporary name, fsync, and rename it to ``path``."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as file:
-        write(file)  # SB3's savers may close the file themselves
-    with open(tmp, "rb") as file:
-        os.fsync(file.fileno())
-    os.replace(tmp, path)
-
-
 def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write(path, lambda file: file.write(text.encode()))
+    atomic_write(path, lambda file: file.write(text.encode()))
 
 
 def _save_chunk(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    _atomic_write(path, lambda file: np.savez(file, **arrays))
+    atomic_write(path, lambda file: np.savez(file, **arrays))
 
 
 def _append_line(path: Path, record: dict[str, Any]) -> None:
@@ -331,8 +321,8 @@ class BehaviorCheckpointCallback(BaseCallback):
             chunk = self.run_dir / f"replay_{self.replay_start}_{replay_end}.npz"
             _save_chunk(chunk, _buffer_rows(model, self.replay_start, replay_end))
         zip_name = f"sac_{steps}.zip"
-        _atomic_write(self.run_dir / zip_name, model.save)
-        _atomic_write(self.run_dir / REPLAY_BUFFER_FILE, lambda file: save_trimmed_replay_buffer(model, file))
+        atomic_write(self.run_dir / zip_name, model.save)
+        atomic_write(self.run_dir / REPLAY_BUFFER_FILE, lambda file: save_trimmed_replay_buffer(model, file))
         record = {
             "steps": int(steps),
             "mean_return": float(np.mean(returns)),
@@ -375,7 +365,7 @@ def _remove_stale_files(run_dir: Path, steps: int, replay_end: int) -> None:
             (zip_match and int(zip_match.group(1)) > steps)
             or (chunk_match and int(chunk_match.group(1)) >= replay_end)
             or path.name.startswith(".")
-            and ".tmp-" in path.name
+            and (".tmp-" in path.name or path.name.endswith(".tmp"))
         ):
             path.unlink()
 
@@ -543,7 +533,7 @@ def export_actor(zip_path: str | Path, out: str | Path, *, note: dict[str, Any] 
     }
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out, lambda file: th.save(payload, file))
+    atomic_write(out, lambda file: th.save(payload, file))
     record = _record_of_zip(zip_path)
     info: dict[str, Any] = {
         "source": zip_path.name,
