@@ -362,8 +362,8 @@ class ADR(BaseAlgorithm):
         suboptimal_optimizer = th.optim.Adam(
             self.suboptimal_density.parameters(), lr=self.density_learning_rate, fused=True
         )
-        self.expert_density.train()
-        self.suboptimal_density.train()
+        for estimator in (self.expert_density, self.suboptimal_density):
+            estimator.train().requires_grad_(True)
         sums = th.zeros(3, device=self.device)
         start = time.time()
         for step in range(1, self.density_steps + 1):
@@ -379,8 +379,7 @@ class ADR(BaseAlgorithm):
                 self.logger.record("density/steps", step)
                 self.logger.record("density/steps_per_s", step / max(time.time() - start, 1e-9))
                 self.logger.dump(step=step)
-        self.expert_density.eval()
-        self.suboptimal_density.eval()
+        self._freeze_estimators()
         self.density_trained = True
         self.density_weights = None
 
@@ -404,6 +403,12 @@ class ADR(BaseAlgorithm):
             sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
         sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
         return th.stack([expert_elbo, ade.detach(), sub_elbo])
+
+    def _freeze_estimators(self) -> None:
+        """Phases 2 and 3 use the estimators as fixed functions: eval mode, no parameter gradients."""
+        for estimator in (self.expert_density, self.suboptimal_density):
+            estimator.eval().requires_grad_(False)
+            estimator.zero_grad(set_to_none=True)
 
     def _density_autocast(self) -> th.autocast:
         """bfloat16 autocast of the estimators' matmuls when ``density_precision="bfloat16"`` (else a no-op)."""
@@ -563,10 +568,10 @@ class ADR(BaseAlgorithm):
     ) -> None:
         """The hot loop: no host sync except every ``log_interval`` updates."""
         self.policy.set_training_mode(True)
+        self._freeze_estimators()  # "max_expert_density" backpropagates through P*, but never into it
         optimizer = self.policy.optimizer
         loss_fn = LOSSES.get(self.objective)
-        part = "expert" if self.policy_data == "demonstrations" else "all"
-        low = self._n_suboptimal if part == "expert" else 0
+        low = self._n_suboptimal if self.policy_data == "demonstrations" else 0
         high = self._n_suboptimal + self._n_expert
         sums = th.zeros(3, device=self.device)
         negative_fraction = None if weights is None else (weights < 0).float()

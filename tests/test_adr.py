@@ -261,3 +261,12 @@ def test_bc_models_are_saved_without_untrained_estimators(hopper_ids, tmp_path):
     loaded = ADR.load(tmp_path / "bc.zip")
     assert not loaded.density_trained
     np.testing.assert_allclose(loaded.predict(np.zeros(11))[0], model.predict(np.zeros(11))[0], rtol=1e-5, atol=1e-6)
+
+
+def test_max_expert_density_never_updates_the_frozen_estimator(hopper_ids):
+    model = make(hopper_ids, objective="max_expert_density")
+    model.pretrain_density()
+    before = {k: v.clone() for k, v in model.expert_density.state_dict().items()}
+    model.learn(10)
+    assert all(th.equal(before[k], v) for k, v in model.expert_density.state_dict().items())
+    assert all(p.grad is None for p in model.expert_density.parameters())
