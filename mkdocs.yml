@@ -33,7 +33,8 @@ nav:
   - Getting started: getting-started.md
   - Algorithm: algorithm.md
   - Data: datasets.md
-  - Results: results.md
+  - Results (quick profile): results.md
+  - Results (standard profile, in progress): standard/results.md
   - Performance: performance.md
   - Reliability: reliability.md
   - API reference: api.md
