@@ -47,7 +47,8 @@ def synthetic_model(obs_dim: int, act_dim: int, dataset_size: int, demo_size: in
         actions = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
         return TransitionSet(obs, actions, np.zeros(1), np.array([n]), "synthetic")
 
-    model = ADR(env=None, _init_setup_model=False, seed=0, device=device, density_log_interval=10**9, **kwargs)
+    kwargs.setdefault("seed", 0)  # the data above does not depend on it: seeds of one task share it
+    model = ADR(env=None, _init_setup_model=False, device=device, density_log_interval=10**9, **kwargs)
     model.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     model.action_space = spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
     model.dataset_observation_space = model.observation_space

@@ -517,8 +517,27 @@ class ADR(BaseAlgorithm):
         :param reset_num_timesteps: restart the update counter
         :param progress_bar: show a progress bar over updates
         """
-        _check_positive("total_timesteps", total_timesteps)
         _check_positive("log_interval", log_interval)
+        total_timesteps, coefficients, weights = self._setup_policy_phase(
+            total_timesteps, reset_num_timesteps, tb_log_name
+        )
+        callback = self._init_callback(callback, progress_bar)
+        callback.on_training_start(locals(), globals())
+        try:
+            self._policy_updates(total_timesteps, callback, log_interval, coefficients, weights)
+        finally:
+            callback.on_training_end()
+        return self
+
+    def _setup_policy_phase(
+        self, total_timesteps: int, reset_num_timesteps: bool, tb_log_name: str
+    ) -> tuple[int, th.Tensor, th.Tensor | None]:
+        """Everything before the first policy update (shared with ``sb3_adr.stacked.learn_stacked``): the update
+        counter, the logger, the data tensors, phases 1 and 2 when not done yet.
+
+        :return: the update count to stop at, the per-sample loss coefficients for all of D, and W (or ``None``)
+        """
+        _check_positive("total_timesteps", total_timesteps)
         self.start_time = time.time_ns()
         if reset_num_timesteps:
             self.num_timesteps = 0
@@ -533,13 +552,12 @@ class ADR(BaseAlgorithm):
         if needs_density(self.objective) and not self.density_trained:
             self.pretrain_density()
         coefficients, weights = self._policy_phase_inputs()
-        callback = self._init_callback(callback, progress_bar)
-        callback.on_training_start(locals(), globals())
-        try:
-            self._policy_updates(total_timesteps, callback, log_interval, coefficients, weights)
-        finally:
-            callback.on_training_end()
-        return self
+        return total_timesteps, coefficients, weights
+
+    def _policy_data_range(self) -> tuple[int, int]:
+        """The rows of the training tensors that policy batches are drawn from (D, or D* only)."""
+        low = self._n_suboptimal if self.policy_data == "demonstrations" else 0
+        return low, self._n_suboptimal + self._n_expert
 
     def _policy_phase_inputs(self) -> tuple[th.Tensor, th.Tensor | None]:
         """Per-sample loss coefficients for all of D, and W (``None`` when the objective has none)."""
@@ -571,8 +589,7 @@ class ADR(BaseAlgorithm):
         self._freeze_estimators()  # "max_expert_density" backpropagates through P*, but never into it
         optimizer = self.policy.optimizer
         loss_fn = LOSSES.get(self.objective)
-        low = self._n_suboptimal if self.policy_data == "demonstrations" else 0
-        high = self._n_suboptimal + self._n_expert
+        low, high = self._policy_data_range()
         sums = th.zeros(3, device=self.device)
         negative_fraction = None if weights is None else (weights < 0).float()
         self._update_current_progress_remaining(self.num_timesteps, total_timesteps)

@@ -40,13 +40,15 @@ def max_expert_density_loss(log_density_of_policy_actions: th.Tensor) -> th.Tens
 
 
 def upper_bound_loss(squared_errors: th.Tensor, weights: th.Tensor) -> th.Tensor:
-    """Eq. 11: ``mean_i W_i * mean_i ||pi(s_i) - a_i||^2`` over the batch."""
-    return weights.mean() * squared_errors.mean()
+    """Eq. 11: ``mean_i W_i * mean_i ||pi(s_i) - a_i||^2`` over the batch (the last dimension: a stack of
+    batches, one per seed, gives one loss per seed)."""
+    return weights.mean(-1) * squared_errors.mean(-1)
 
 
 def weighted_loss(squared_errors: th.Tensor, weights: th.Tensor) -> th.Tensor:
-    """Eq. 9: ``mean_i W_i * ||pi(s_i) - a_i||^2``; also the loss of ``"density_ratio"`` and ``"unweighted"``."""
-    return (weights * squared_errors).mean()
+    """Eq. 9: ``mean_i W_i * ||pi(s_i) - a_i||^2`` over the last dimension; also the loss of ``"density_ratio"``
+    and ``"unweighted"``."""
+    return (weights * squared_errors).mean(-1)
 
 
 LOSSES = {

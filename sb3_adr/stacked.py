@@ -1,0 +1,296 @@
+"""Several seeds of one task: their policies trained at once, as one batched model.
+
+A policy update at batch 64 is bound by per-operation overhead, not arithmetic (docs/performance.md): the
+256-wide matmuls take a small part of its ~1 ms. Stacking the policies of S seeds along a leading dimension
+(weights ``(S, out, in)``, batches ``(S, 64, obs)``, ``torch.baddbmm``) does S updates for about the overhead
+of one. The arithmetic of each seed is unchanged:
+
+- each model draws its batch indices from its own generator, in the same order as ``ADR.learn``;
+- the summed loss gives every seed's slice of the stacked parameters exactly that seed's gradient;
+- Adam is elementwise, so one Adam over the stacked parameters is S separate Adams (same hyper-parameters);
+
+so a stacked run follows its separate run up to floating-point rounding (batched and plain matmuls add in a
+different order), which ``tests/test_stacked.py`` checks, together with the statistics of longer runs.
+The trained parameters, optimizer state and update counters are written back into each model, which then
+predicts, saves and continues training on its own.
+
+The estimators are not stacked: they are matmul-bound at batch 64 and a batched matmul of stacked 750-wide
+layers is slower on CPU than separate ones (docs/performance.md). ``"max_expert_density"`` backpropagates
+through each seed's own expert estimator, so it is not supported here; train those models with ``learn``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import torch as th
+from torch import nn
+
+from sb3_adr.adr import ADR
+from sb3_adr.objectives import LOSSES
+
+_ADAM_HYPERPARAMETERS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize", "fused", "foreach")
+
+
+def learn_stacked(
+    models: Sequence[ADR],
+    total_timesteps: int,
+    log_interval: int = 1000,
+    tb_log_name: str = "ADR",
+    reset_num_timesteps: bool = True,
+) -> list[ADR]:
+    """``model.learn(total_timesteps, ...)`` for every model, as one batched computation.
+
+    The models must be seeds of one configuration on the same data: same objective, batch size, policy
+    architecture and optimizer settings, same D and D*. Each keeps its own estimators, W and generator.
+    Callbacks are not supported (evaluate between calls, as ``benchmarks/run_all.py`` does).
+
+    :param models: the ADR models (phases 1 and 2 are run first for those that need them, one by one)
+    :param total_timesteps: policy updates for each model
+    :param log_interval: updates between log lines (each model logs to its own logger)
+    :param tb_log_name: TensorBoard run name
+    :param reset_num_timesteps: restart the models' update counters
+    :return: the models, trained
+    """
+    models = list(models)
+    _check_compatible(models)
+    if not reset_num_timesteps and len({model.num_timesteps for model in models}) != 1:
+        raise ValueError(
+            "learn_stacked: the models are at different update counts "
+            f"({[model.num_timesteps for model in models]}); stack only models trained in step."
+        )
+    for model in models:
+        if not model._has_tensors():
+            model._training_tensors()
+    _check_same_data(models)  # before phases 1-2, which may take minutes
+    stops = [model._setup_policy_phase(total_timesteps, reset_num_timesteps, tb_log_name) for model in models]
+    coefficients = th.stack([c.to(models[0].device) for _, c, _ in stops])
+    weights = [w for _, _, w in stops]
+    stacked = _StackedPolicies(models)
+    try:
+        stacked.train(stops[0][0], log_interval, coefficients, None if weights[0] is None else th.stack(weights))
+    finally:
+        stacked.write_back()
+    return models
+
+
+def _check_compatible(models: list[ADR]) -> None:
+    """Refuse models that cannot share one batched computation, naming the setting that differs."""
+    if not models:
+        raise ValueError("learn_stacked needs at least one model.")
+    for model in models:
+        if not isinstance(model, ADR):
+            raise TypeError(f"learn_stacked trains ADR models, got {type(model).__name__}.")
+    if models[0].objective == "max_expert_density":
+        raise ValueError(
+            'learn_stacked does not support objective="max_expert_density" (it backpropagates through each '
+            "seed's own expert estimator): train those models one by one with learn()."
+        )
+    first = models[0]
+    for name in ("objective", "batch_size", "policy_data", "device"):
+        values = [getattr(model, name) for model in models]
+        if any(value != values[0] for value in values):
+            raise ValueError(f"learn_stacked: the models differ in `{name}` ({values}); stack seeds of one setting.")
+    for model in models[1:]:
+        if not _same_architecture(first.policy.mlp, model.policy.mlp):
+            raise ValueError("learn_stacked: the models' policy networks differ (net_arch / activation_fn).")
+        if first.policy.normalize_observations != model.policy.normalize_observations:
+            raise ValueError("learn_stacked: the models differ in `normalize_observations`.")
+        if type(first.policy.optimizer) is not type(model.policy.optimizer) or not isinstance(
+            model.policy.optimizer, th.optim.Adam
+        ):
+            raise ValueError("learn_stacked: every model's policy optimizer must be Adam (the default).")
+        if _adam_settings(first) != _adam_settings(model):
+            raise ValueError(
+                f"learn_stacked: the models' optimizer settings differ ({_adam_settings(first)} vs "
+                f"{_adam_settings(model)})."
+            )
+        if model.lr_schedule(1.0) != first.lr_schedule(1.0) or model.lr_schedule(0.0) != first.lr_schedule(0.0):
+            raise ValueError("learn_stacked: the models' learning-rate schedules differ.")
+
+
+def _stacked_layout(tensor: th.Tensor) -> th.Tensor:
+    """A Linear weight (out, in) as (in, out), and back; biases unchanged."""
+    return tensor.T if tensor.dim() == 2 else tensor
+
+
+def _check_same_data(models: list[ADR]) -> None:
+    """The stack reads one copy of the data (the first model's), so every model must hold the same D and D*."""
+    first = models[0]
+    for model in models[1:]:
+        same = (
+            model._n_suboptimal == first._n_suboptimal
+            and model._n_expert == first._n_expert
+            and th.equal(model._observations, first._observations)
+            and th.equal(model._actions, first._actions)
+        )
+        if not same:
+            raise ValueError("learn_stacked: the models were given different data (D or D*); stack seeds of one task.")
+
+
+def _same_architecture(a: nn.Sequential, b: nn.Sequential) -> bool:
+    if len(a) != len(b):
+        return False
+    for layer_a, layer_b in zip(a, b):
+        if type(layer_a) is not type(layer_b):
+            return False
+        if isinstance(layer_a, nn.Linear) and layer_a.weight.shape != layer_b.weight.shape:
+            return False
+    return True
+
+
+def _adam_settings(model: ADR) -> dict:
+    group = model.policy.optimizer.param_groups[0]
+    return {key: group.get(key) for key in _ADAM_HYPERPARAMETERS if key != "lr"}
+
+
+class _StackedPolicies:
+    """The models' policy MLPs as stacked leaf tensors, with one Adam over them, and the way back."""
+
+    def __init__(self, models: list[ADR]) -> None:
+        self.models = models
+        first = models[0]
+        self.observations, self.actions = first._observations, first._actions
+        self.low, self.high = first._policy_data_range()
+        self.layers = list(first.policy.mlp)  # the activation modules are reused (elementwise, stateless)
+        self.linear_index = [i for i, layer in enumerate(self.layers) if isinstance(layer, nn.Linear)]
+        self.per_model_params = [self._policy_parameters(model) for model in models]
+        # weights stacked as (S, in, out), transposed once here: the batched matmul's weight gradient then comes
+        # out in the parameter's own layout (a transposed view cost a copy of every gradient, 20% of an update)
+        self.params = [
+            th.stack([_stacked_layout(p[k].detach()) for p in self.per_model_params]).requires_grad_(True)
+            for k in range(len(self.per_model_params[0]))
+        ]
+        policies = [model.policy for model in models]
+        self.normalize = first.policy.normalize_observations
+        self.obs_mean = th.stack([p.obs_mean for p in policies]).unsqueeze(1)
+        self.obs_std = th.stack([p.obs_std for p in policies]).unsqueeze(1)
+        self.action_scale = th.stack([p.action_scale for p in policies]).unsqueeze(1)
+        self.action_bias = th.stack([p.action_bias for p in policies]).unsqueeze(1)
+        group = first.policy.optimizer.param_groups[0]
+        settings = {key: group[key] for key in _ADAM_HYPERPARAMETERS if key in group and group[key] is not None}
+        self.optimizer = th.optim.Adam(self.params, **settings)
+        self._load_optimizer_state()
+
+    @staticmethod
+    def _policy_parameters(model: ADR) -> list[th.Tensor]:
+        """The policy's parameters in ``mlp`` order; ADRPolicy has no others (checked)."""
+        params = [p for layer in model.policy.mlp if isinstance(layer, nn.Linear) for p in (layer.weight, layer.bias)]
+        if len(params) != len(list(model.policy.parameters())):
+            raise ValueError("learn_stacked: the policy has parameters outside its MLP; it cannot be stacked.")
+        return params
+
+    # ------------------------------------------------------------------ optimizer state in and out
+    def _load_optimizer_state(self) -> None:
+        states = [
+            [model.policy.optimizer.state.get(p, {}) for p in params]
+            for model, params in zip(self.models, self.per_model_params)
+        ]
+        fresh = [not any(state) for state in states]
+        if all(fresh):
+            return
+        if any(fresh):
+            raise ValueError("learn_stacked: some models' optimizers have taken steps and others not.")
+        for k, param in enumerate(self.params):
+            per_model = [state[k] for state in states]
+            steps = {float(state["step"]) for state in per_model}
+            if len(steps) != 1:
+                raise ValueError(f"learn_stacked: the models' optimizers are at different steps ({sorted(steps)}).")
+            self.optimizer.state[param] = {
+                key: (
+                    per_model[0][key].clone()
+                    if key == "step"
+                    else th.stack([_stacked_layout(state[key]) for state in per_model])
+                )
+                for key in per_model[0]
+            }
+
+    def write_back(self) -> None:
+        """Copy the stacked parameters and optimizer state into each model (also after an interruption)."""
+        with th.no_grad():
+            for s, (model, params) in enumerate(zip(self.models, self.per_model_params)):
+                for k, param in enumerate(params):
+                    param.copy_(_stacked_layout(self.params[k][s]))
+                    state = self.optimizer.state.get(self.params[k])
+                    if state:
+                        model.policy.optimizer.state[param] = {
+                            key: value.clone() if key == "step" else _stacked_layout(value[s]).contiguous()
+                            for key, value in state.items()
+                        }
+
+    # ------------------------------------------------------------------ the hot loop
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """Actions of every policy for its own batch: ``(S, B, obs_dim) -> (S, B, act_dim)``."""
+        x = (obs - self.obs_mean) / self.obs_std if self.normalize else obs
+        params = iter(self.params)
+        for layer in self.layers:
+            if isinstance(layer, nn.Linear):
+                weight, bias = next(params), next(params)
+                x = th.baddbmm(bias.unsqueeze(1), x, weight)  # weight: (S, in, out)
+            else:
+                x = layer(x)
+        return th.tanh(x) * self.action_scale + self.action_bias
+
+    def _sample_indices(self) -> th.Tensor:
+        """Each model's batch from its own generator, exactly as ``ADR._policy_updates`` draws it."""
+        batch = self.models[0].batch_size
+        return th.stack(
+            [
+                th.randint(self.low, self.high, (batch,), device=model.device, generator=model._generator)
+                for model in self.models
+            ]
+        )
+
+    def train(self, stop: int, log_interval: int, coefficients: th.Tensor, weights: th.Tensor | None) -> None:
+        loss_fn = LOSSES[self.models[0].objective]
+        for model in self.models:
+            model.policy.set_training_mode(True)
+        n = len(self.models)
+        sums = th.zeros(n, 3, device=coefficients.device)
+        negative = None if weights is None else (weights < 0).float()
+        self._update_learning_rate(stop)
+        interval_start, interval_updates = time.time(), 0
+        while self.models[0].num_timesteps < stop:
+            index = self._sample_indices()
+            predicted = self.forward(self.observations[index])
+            squared_errors = (predicted - self.actions[index]).pow(2).sum(-1)
+            losses = loss_fn(squared_errors, th.gather(coefficients, 1, index))
+            self.optimizer.zero_grad(set_to_none=True)
+            losses.sum().backward()
+            self.optimizer.step()
+            sums[:, 0] += losses.detach()
+            if weights is not None:
+                sums[:, 1] += th.gather(weights, 1, index).mean(-1)
+                sums[:, 2] += th.gather(negative, 1, index).mean(-1)
+            for model in self.models:
+                model.num_timesteps += 1
+                model._n_updates += 1
+            interval_updates += 1
+            step = self.models[0].num_timesteps
+            if step % log_interval == 0 or step == stop:
+                self._log(
+                    sums / interval_updates, weights is not None, interval_updates / (time.time() - interval_start)
+                )
+                sums.zero_()
+                interval_start, interval_updates = time.time(), 0
+                self._update_learning_rate(stop)
+        for model in self.models:
+            model.policy.set_training_mode(False)
+
+    def _log(self, means: th.Tensor, has_weights: bool, updates_per_s: float) -> None:
+        rows = means.tolist()
+        for model, row in zip(self.models, rows):
+            model._check_finite(row[:1], "policy training (stacked)", model.num_timesteps, "lower learning_rate")
+        for model, row in zip(self.models, rows):
+            model.logger.record("time/stacked_models", len(self.models))
+            model._dump_policy_logs(row, has_weights, updates_per_s)
+
+    def _update_learning_rate(self, stop: int) -> None:
+        """SB3's schedule, per model (so each logs it), applied to the stacked optimizer."""
+        for model in self.models:
+            model._update_current_progress_remaining(model.num_timesteps, stop)
+            model._update_learning_rate(model.policy.optimizer)
+        lr = self.models[0].policy.optimizer.param_groups[0]["lr"]
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr

@@ -1,0 +1,121 @@
+"""learn_stacked: several seeds' policies trained as one batched model follow their separate runs."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_adr import ADR
+from sb3_adr.stacked import learn_stacked
+from tests.conftest import SMALL
+
+SEEDS = (0, 2, 4)
+
+
+def make(hopper_ids, seed, **kwargs):
+    dataset, demos = hopper_ids
+    options = {**SMALL, "n_demos": 3, "seed": seed, **kwargs}
+    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, **options)
+    if model.objective != "unweighted":
+        model.pretrain_density()
+    return model
+
+
+def max_parameter_difference(a: ADR, b: ADR) -> float:
+    return max((p - q).abs().max().item() for p, q in zip(a.policy.parameters(), b.policy.parameters()))
+
+
+@pytest.mark.parametrize("objective", ["upper_bound", "weighted", "density_ratio", "unweighted"])
+def test_stacked_training_follows_separate_runs(hopper_ids, objective):
+    separate = [make(hopper_ids, seed, objective=objective) for seed in SEEDS]
+    stacked = [make(hopper_ids, seed, objective=objective) for seed in SEEDS]
+    for model in separate:
+        model.learn(60, log_interval=30)
+    learn_stacked(stacked, 60, log_interval=30)
+    for a, b in zip(separate, stacked):
+        assert b.num_timesteps == a.num_timesteps == 60 and b._n_updates == 60
+        # the same batches: each model drew from its own generator exactly as learn() does
+        assert th.equal(a._generator.get_state(), b._generator.get_state())
+        assert max_parameter_difference(a, b) < 1e-4  # floating-point rounding of batched vs plain matmuls
+    # the seeds really are different runs, not copies of one
+    assert max_parameter_difference(stacked[0], stacked[1]) > 1e-3
+
+
+def test_optimizer_state_is_written_back_so_training_continues_alone(hopper_ids):
+    separate = make(hopper_ids, 0)
+    separate.learn(80, log_interval=40)
+    stacked = [make(hopper_ids, 0), make(hopper_ids, 2)]
+    learn_stacked(stacked, 40, log_interval=40)
+    stacked[0].learn(40, log_interval=40, reset_num_timesteps=False)  # Adam moments came back from the stack
+    assert stacked[0].num_timesteps == 80
+    assert max_parameter_difference(separate, stacked[0]) < 1e-4
+    # and a model trained alone can join a stack later
+    learn_stacked([separate, stacked[0]], 20, reset_num_timesteps=False)
+    assert separate.num_timesteps == stacked[0].num_timesteps == 100
+
+
+def test_stacked_runs_match_separate_runs_statistically(hopper_ids):
+    """Longer runs, where rounding differences have had time to grow: the training losses agree."""
+    seeds = (0, 2, 4, 6)
+    separate = [make(hopper_ids, seed, objective="unweighted") for seed in seeds]
+    stacked = [make(hopper_ids, seed, objective="unweighted") for seed in seeds]
+    for model in separate:
+        model.learn(800, log_interval=800)
+    learn_stacked(stacked, 800, log_interval=800)
+
+    def final_losses(models):
+        losses = []
+        for model in models:
+            if not model._has_tensors():
+                model._training_tensors()
+            obs, actions = model._observations, model._actions
+            with th.no_grad():
+                losses.append(float((model.policy(obs) - actions).pow(2).sum(-1).mean()))
+        return np.array(losses)
+
+    a, b = final_losses(separate), final_losses(stacked)
+    assert np.all(np.abs(a - b) <= 0.02 * a)
+    # and training did something (D^ holds random actions, so the loss cannot fall far below its variance)
+    untrained = final_losses([make(hopper_ids, seed, objective="unweighted") for seed in seeds])
+    assert np.all(b < 0.95 * untrained)
+
+
+def test_a_stacked_model_predicts_and_saves_on_its_own(hopper_ids, tmp_path):
+    models = [make(hopper_ids, seed) for seed in SEEDS[:2]]
+    learn_stacked(models, 30)
+    models[1].save(tmp_path / "seed2")
+    loaded = ADR.load(tmp_path / "seed2")
+    obs = models[1]._observations[:5].numpy()
+    np.testing.assert_allclose(loaded.predict(obs)[0], models[1].predict(obs)[0])
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"objective": "weighted"}, "objective"),
+        ({"batch_size": 32}, "batch_size"),
+        ({"policy_kwargs": {"net_arch": [64, 64]}}, "policy networks differ"),
+        ({"learning_rate": 1e-3}, "learning-rate schedules"),
+    ],
+)
+def test_incompatible_models_are_refused_with_the_setting_named(hopper_ids, change, message):
+    models = [make(hopper_ids, 0), make(hopper_ids, 2, **change)]
+    with pytest.raises(ValueError, match=message):
+        learn_stacked(models, 10)
+
+
+def test_max_expert_density_and_other_data_are_refused(hopper_ids):
+    with pytest.raises(ValueError, match="max_expert_density"):
+        learn_stacked([make(hopper_ids, 0, objective="max_expert_density")], 10)
+    dataset, demos = hopper_ids
+    other = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, **{**SMALL, "n_demos": 2})
+    with pytest.raises(ValueError, match="different data"):
+        learn_stacked([make(hopper_ids, 0), other], 10)
+    with pytest.raises(ValueError, match="at least one"):
+        learn_stacked([], 10)
+
+
+def test_models_at_different_update_counts_are_refused(hopper_ids):
+    ahead, behind = make(hopper_ids, 0), make(hopper_ids, 2)
+    ahead.learn(10)
+    with pytest.raises(ValueError, match="different update counts"):
+        learn_stacked([ahead, behind], 10, reset_num_timesteps=False)
