@@ -353,6 +353,47 @@ class RunJob:
     command: str = ""
 
 
+@dataclass(frozen=True)
+class RunGroup:
+    """Runs of one (task, algorithm) that differ only in the seed, trained as one batched model
+    (``sb3_adr.learn_stacked``); each keeps its own key, checkpoints, log and record."""
+
+    runs: tuple[RunJob, ...]
+
+    @property
+    def key(self) -> str:
+        first = self.runs[0]
+        seeds = "-".join(f"s{run.seed}" for run in self.runs)
+        return f"{first.key.rsplit('__', 1)[0]}__stack-{seeds}"
+
+    @property
+    def density_keys(self) -> set[str]:
+        return {run.density.key for run in self.runs if run.density is not None}
+
+
+# Objectives learn_stacked cannot batch (it backpropagates through each seed's own estimator).
+UNSTACKABLE_OBJECTIVES = ("max_expert_density",)
+
+
+def stack_seeds(runs: list[RunJob]) -> list[RunJob | RunGroup]:
+    """The runs with those of one (source, task, algorithm) grouped for batched training, in plan order; runs
+    whose objective cannot be batched, and groups of one, stay single."""
+    groups: dict[tuple[str, str, str], list[RunJob]] = {}
+    for run in runs:
+        groups.setdefault((run.task.source, run.task.name, run.algorithm.name), []).append(run)
+    units: list[RunJob | RunGroup] = []
+    placed: set[tuple[str, str, str]] = set()
+    for run in runs:
+        group_key = (run.task.source, run.task.name, run.algorithm.name)
+        members = groups[group_key]
+        if run.algorithm.objective in UNSTACKABLE_OBJECTIVES or len(members) == 1:
+            units.append(run)
+        elif group_key not in placed:
+            placed.add(group_key)
+            units.append(RunGroup(tuple(members)))
+    return units
+
+
 @dataclass
 class Plan:
     runs: list[RunJob]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from _bench_config import DensityJob, Plan, RunJob
+from _bench_config import DensityJob, Plan, RunGroup, RunJob, stack_seeds
 
 BENCH_DIR = Path(__file__).resolve().parent
 
@@ -37,7 +37,7 @@ class InlineExecutor:
     def __init__(self, execute: Callable[[Any], dict]) -> None:
         self.execute = execute
 
-    def submit(self, job: DensityJob | RunJob) -> Future:
+    def submit(self, job: DensityJob | RunJob | RunGroup) -> Future:
         future: Future = Future()
         try:
             future.set_result(self.execute(job))
@@ -61,7 +61,7 @@ class PoolExecutor:
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
         )
 
-    def submit(self, job: DensityJob | RunJob) -> Future:
+    def submit(self, job: DensityJob | RunJob | RunGroup) -> Future:
         return self.pool.submit(self.execute, job)
 
     def shutdown(self) -> None:
@@ -97,7 +97,7 @@ class RayExecutor:
         self.slots = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.remote = ray.remote(num_cpus=1, max_retries=0)(execute)
 
-    def submit(self, job: DensityJob | RunJob) -> Future:
+    def submit(self, job: DensityJob | RunJob | RunGroup) -> Future:
         return self.remote.remote(job).future()
 
     def shutdown(self) -> None:
@@ -126,20 +126,37 @@ class Outcome:
     density: dict[str, dict] = field(default_factory=dict)
 
 
-def _initial_queue(plan: Plan, done_density: set[str]) -> tuple[list, dict[str, list[RunJob]]]:
-    """Density jobs interleaved with the runs that need none, in plan order; the rest wait on their density job."""
-    queue: list[DensityJob | RunJob] = []
-    waiting: dict[str, list[RunJob]] = {}
+def _dependencies(unit: RunJob | RunGroup) -> list[str]:
+    if isinstance(unit, RunGroup):
+        return sorted(unit.density_keys)
+    return [] if unit.density is None else [unit.density.key]
+
+
+def _initial_queue(plan: Plan, done_density: set[str], stack: bool) -> tuple[list, list[tuple[RunJob | RunGroup, set]]]:
+    """Density jobs interleaved with the units (runs, or seed groups with ``stack``) that need none, in plan order;
+    the rest wait on their density jobs (pairs of a unit and the keys it still waits for, in plan order)."""
+    density_jobs = {job.key: job for job in plan.density_jobs}
+    units: list[RunJob | RunGroup] = stack_seeds(plan.runs) if stack else list(plan.runs)
+    queue: list[DensityJob | RunJob | RunGroup] = []
+    waiting: list[tuple[RunJob | RunGroup, set]] = []
     queued_density: set[str] = set()
-    for run in plan.runs:
-        if run.density is None or run.density.key in done_density:
-            queue.append(run)
+    for unit in units:
+        pending = [key for key in _dependencies(unit) if key not in done_density]
+        if not pending:
+            queue.append(unit)
             continue
-        if run.density.key not in queued_density:
-            queue.append(run.density)
-            queued_density.add(run.density.key)
-        waiting.setdefault(run.density.key, []).append(run)
+        for key in pending:
+            if key not in queued_density:
+                queue.append(density_jobs[key])
+                queued_density.add(key)
+        waiting.append((unit, set(pending)))
     return queue, waiting
+
+
+def _runs_of(unit: DensityJob | RunJob | RunGroup) -> list[RunJob]:
+    if isinstance(unit, RunGroup):
+        return list(unit.runs)
+    return [unit] if isinstance(unit, RunJob) else []
 
 
 def run_plan(
@@ -148,12 +165,22 @@ def run_plan(
     on_record: Callable[[dict], None],
     on_failure: Callable[[DensityJob | RunJob, str], None] | None = None,
     on_density: Callable[[dict], None] | None = None,
+    stack: bool = False,
 ) -> Outcome:
-    """Run every job of ``plan`` on ``executor``; ``on_record`` gets each finished run's record (in the driver)."""
+    """Run every job of ``plan`` on ``executor``; ``on_record`` gets each finished run's record (in the driver).
+
+    With ``stack``, the seeds of one (task, algorithm) train together as one batched model (``RunGroup``).
+    """
     done_density = {job.key for job in plan.density_jobs if job.path.exists()}
-    queue, waiting = _initial_queue(plan, done_density)
-    in_flight: dict[Future, DensityJob | RunJob] = {}
+    queue, waiting = _initial_queue(plan, done_density, stack)
+    in_flight: dict[Future, DensityJob | RunJob | RunGroup] = {}
     outcome = Outcome()
+
+    def fail(job: DensityJob | RunJob, message: str) -> None:
+        outcome.failures[job.key] = message
+        if on_failure is not None:
+            on_failure(job, message)
+
     while queue or in_flight:
         while queue and len(in_flight) < executor.slots:
             job = queue.pop(0)
@@ -162,23 +189,32 @@ def run_plan(
         for future in finished:
             job = in_flight.pop(future)
             error = future.exception()
-            if error is not None:
-                message = f"{type(error).__name__}: {error}"
-                dependents = waiting.pop(job.key, []) if isinstance(job, DensityJob) else []
-                for failed in [job, *dependents]:
-                    outcome.failures[failed.key] = message
-                    if on_failure is not None:
-                        on_failure(failed, message)
-                continue
-            result = future.result()
             if isinstance(job, DensityJob):
-                outcome.density[job.key] = result
-                queue[:0] = waiting.pop(job.key, [])
-                if on_density is not None:
-                    on_density(result)
-            else:
-                outcome.records.append(result["record"])
-                on_record(result["record"])
+                dependents = [unit for unit, pending in waiting if job.key in pending]
+                if error is None:
+                    outcome.density[job.key] = future.result()
+                    if on_density is not None:
+                        on_density(future.result())
+                for _, pending in waiting:
+                    pending.discard(job.key)
+                # a failed estimator pair fails its dependents; the others run once nothing is pending
+                ready = [unit for unit, pending in waiting if not pending and not (error and unit in dependents)]
+                waiting[:] = [(u, p) for u, p in waiting if p and not (error and u in dependents)]
+                queue[:0] = ready
+                if error is not None:
+                    message = f"{type(error).__name__}: {error}"
+                    fail(job, message)
+                    for unit in dependents:
+                        for run in _runs_of(unit):
+                            fail(run, message)
+                continue
+            if error is not None:
+                for run in _runs_of(job):
+                    fail(run, f"{type(error).__name__}: {error}")
+                continue
+            for record in future.result()["records"]:
+                outcome.records.append(record)
+                on_record(record)
     return outcome
 
 

@@ -18,20 +18,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _bench_config import DensityJob, RunJob, Task
+from _bench_config import DensityJob, RunGroup, RunJob, Task
 from _bench_io import atomic_write, atomic_write_text, git_commit, git_dirty, latest_checkpoint, write_checkpoint
 
 ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2 analogue
 
 
-def execute(job: DensityJob | RunJob) -> dict[str, Any]:
+def execute(job: DensityJob | RunJob | RunGroup) -> dict[str, Any]:
     """Entry point of every worker (process pool, Ray, or inline): run ``job``, return what the driver records."""
     import torch
 
     torch.set_num_threads(1)
     if isinstance(job, DensityJob):
         return {"kind": "density", "key": job.key, **train_density(job)}
-    return {"kind": "run", "key": job.key, "record": train_run(job)}
+    if isinstance(job, RunGroup):
+        return {"kind": "group", "key": job.key, "records": train_group(job)}
+    return {"kind": "run", "key": job.key, "records": [train_run(job)]}
 
 
 # ------------------------------------------------------------------------------------------------ logging
@@ -300,10 +302,8 @@ def train_run(job: RunJob, max_evaluations: int | None = None) -> dict[str, Any]
         log.close()
 
 
-def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[str, Any] | None:
-    profile, task = job.profile, job.task
-    dataset, demonstrations, env = _resolve(task)
-    reference = _reference(task, dataset)
+def _start_or_resume(job: RunJob, dataset, demonstrations, env, log: _RunLog):
+    """The run's model and state: from its last checkpoint, or new; with a fresh SB3 logger for this segment."""
     model, state = _load_checkpoint(job, env, log)
     if model is None:
         model = _new_model(job, dataset, demonstrations, env, job.algorithm.objective, job.algorithm.policy_data)
@@ -311,9 +311,17 @@ def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[s
         state = {"settings_hash": job.settings_hash, "evaluations": [], "wall_s": 0.0, "eval_wall_s": 0.0, "resumed": 0}
     else:
         state["resumed"] += 1
-    state_start = len(state["evaluations"])
     # One SB3 logger per training segment (a resumed run starts a new pair of files; none is overwritten).
     model.set_logger(log.sb3_logger(f"progress_{model.num_timesteps:010d}"))
+    return model, state
+
+
+def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[str, Any] | None:
+    profile, task = job.profile, job.task
+    dataset, demonstrations, env = _resolve(task)
+    reference = _reference(task, dataset)
+    model, state = _start_or_resume(job, dataset, demonstrations, env, log)
+    state_start = len(state["evaluations"])
     try:
         for evaluation in range(state_start, profile.updates // profile.eval_every):
             if max_evaluations is not None and evaluation - state_start >= max_evaluations:
@@ -333,15 +341,72 @@ def _train_chunk(job: RunJob, model, state: dict[str, Any], env, reference, log:
     profile = job.profile
     start = time.time()
     model.learn(profile.eval_every, reset_num_timesteps=model.num_timesteps == 0, log_interval=profile.log_interval)
+    _evaluate_and_checkpoint(job, model, state, env, reference, log, time.time() - start)
+
+
+def _evaluate_and_checkpoint(job: RunJob, model, state, env, reference, log: _RunLog, train_wall_s: float) -> None:
     eval_start = time.time()
-    seeds = _episode_seeds(job.seed, len(state["evaluations"]), profile.eval_episodes)
+    seeds = _episode_seeds(job.seed, len(state["evaluations"]), job.profile.eval_episodes)
     result = evaluate(model, env, job.task, reference, seeds)
-    now = time.time()
+    eval_wall_s = time.time() - eval_start
     state["evaluations"].append({"update": model.num_timesteps, **result})
-    state["wall_s"] += now - start
-    state["eval_wall_s"] += now - eval_start
+    state["wall_s"] += train_wall_s + eval_wall_s
+    state["eval_wall_s"] += eval_wall_s
     log.info("update %d: score %.2f +- %.2f", model.num_timesteps, result["score"], result["score_std"])
     _save_checkpoint(job, model, state)
+
+
+# ------------------------------------------------------------------------------------------------ seeds stacked
+def train_group(group: RunGroup) -> list[dict[str, Any]]:
+    """The runs of ``group`` trained together (``sb3_adr.learn_stacked``), each evaluated, checkpointed and
+    recorded as if it had run alone; each run's ``wall_s`` counts its share of the stacked training time.
+
+    Runs resumed at different points are brought level: each chunk trains the runs with the fewest
+    evaluations (all of them, after a kill that hit them together).
+    """
+    logs = [_RunLog(run.out_dir, run.key) for run in group.runs]
+    try:
+        return _train_group(group, logs)
+    finally:
+        for log in logs:
+            log.close()
+
+
+def _train_group(group: RunGroup, logs: list[_RunLog]) -> list[dict[str, Any]]:
+    from sb3_adr import learn_stacked
+
+    runs = list(group.runs)
+    profile, task = runs[0].profile, runs[0].task
+    dataset, demonstrations, env = _resolve(task)
+    reference = _reference(task, dataset)
+    started = [_start_or_resume(run, dataset, demonstrations, env, log) for run, log in zip(runs, logs)]
+    models, states = [m for m, _ in started], [s for _, s in started]
+    n_evaluations = profile.updates // profile.eval_every
+    seeds = [run.seed for run in runs]
+    try:
+        while True:
+            counts = [len(state["evaluations"]) for state in states]
+            if min(counts) >= n_evaluations:
+                break
+            behind = [i for i, count in enumerate(counts) if count == min(counts)]
+            start = time.time()
+            chunk = [models[i] for i in behind]
+            reset = chunk[0].num_timesteps == 0
+            learn_stacked(chunk, profile.eval_every, log_interval=profile.log_interval, reset_num_timesteps=reset)
+            share = (time.time() - start) / len(behind)
+            for i in behind:
+                logs[i].info("trained stacked with seeds %s", [seeds[j] for j in behind])
+                _evaluate_and_checkpoint(runs[i], models[i], states[i], env, reference, logs[i], share)
+    finally:
+        for model in models:
+            model.logger.close()
+        env.close()
+    records = []
+    for run, model, state, log in zip(runs, models, states, logs):
+        record = {**_record(run, model, state, reference, demonstrations), "stacked_seeds": seeds}
+        log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
+        records.append(record)
+    return records
 
 
 def _action_sample(model, demonstrations, n_demos: int, out_dir: str, key: str) -> dict[str, Any]:

@@ -61,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--address", default=None, help="address of an existing Ray cluster (e.g. auto)")
     parser.add_argument("--config-dir", default=str(CONFIG_DIR), help="YAML configs (default benchmarks/configs)")
     parser.add_argument("--suite-file", nargs="+", default=[], help="extra task-list YAML files")
+    parser.add_argument(
+        "--stack-seeds",
+        action="store_true",
+        help="train the seeds of each (task, algorithm) together as one batched model (sb3_adr.learn_stacked): "
+        "same results statistically, faster policy phase; max ADE runs stay single",
+    )
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep finished runs' last checkpoint (model)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -214,7 +220,7 @@ def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[
         bar.set_postfix_str(f"density {density_done[0]}/{len(plan.density_jobs)}")
 
     try:
-        outcome = run_plan(plan, executor, on_record, on_failure, on_density)
+        outcome = run_plan(plan, executor, on_record, on_failure, on_density, stack=args.stack_seeds)
     except KeyboardInterrupt:
         bar.close()
         print(interrupt_message(), file=sys.stderr)

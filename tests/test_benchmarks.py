@@ -195,6 +195,46 @@ def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, fi
     assert resumed["evaluations"] == uninterrupted["evaluations"]
 
 
+def test_stack_seeds_groups_each_task_and_algorithm_but_not_max_ade(bench):
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "adr_max_ade", "bc_all"])
+    plan = _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], "unused")
+    units = _bench_config.stack_seeds(plan.runs)
+    groups = [unit for unit in units if isinstance(unit, _bench_config.RunGroup)]
+    assert sorted(group.runs[0].algorithm.name for group in groups) == ["adr_upper_bound", "bc_all"]
+    assert all([run.seed for run in group.runs] == [0, 2] for group in groups)
+    singles = [unit for unit in units if isinstance(unit, _bench_config.RunJob)]
+    assert sorted((run.algorithm.name, run.seed) for run in singles) == [("adr_max_ade", 0), ("adr_max_ade", 2)]
+    assert len({key for group in groups for key in group.density_keys}) == 2  # one estimator pair per seed
+
+
+def test_stacked_seeds_give_the_records_of_separate_runs(bench, tmp_path):
+    algorithms = ["adr_upper_bound", "bc_all"]
+    separate, stacked = tmp_path / "separate", tmp_path / "stacked"
+    assert run_all.main(_args(bench, separate, "--algorithms", *algorithms, "--seeds", "0", "2")) == 0
+    # seed 0's upper-bound run was killed after one evaluation: the group levels it with seed 2, then stacks them
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    upper_bound = _bench_config.resolve_algorithms(config, ["adr_upper_bound"])
+    plan = _bench_config.make_plan(tasks, upper_bound, [0], config.profiles["smoke"], stacked)
+    _bench_worker.train_density(plan.density_jobs[0])
+    assert _bench_worker.train_run(plan.runs[0], max_evaluations=1) is None
+    args = _args(bench, stacked, "--algorithms", *algorithms, "--seeds", "0", "2", "--stack-seeds")
+    assert run_all.main(args) == 0
+    alone = {r["key"]: r for r in _records(separate)}
+    together = {r["key"]: r for r in _records(stacked)}
+    assert set(alone) == set(together) and len(alone) == 4
+    for key, record in together.items():
+        assert record["stacked_seeds"] == [0, 2] and record["settings_hash"] == alone[key]["settings_hash"]
+        assert [u for u, _ in record["evaluations"]] == [u for u, _ in alone[key]["evaluations"]]
+        # the same batches and gradients up to rounding: the same scores, to well within an episode's noise
+        np.testing.assert_allclose(
+            [s for _, s in record["evaluations"]], [s for _, s in alone[key]["evaluations"]], atol=0.5
+        )
+    assert together["smoke__tiny__hopper-medium__adr_upper_bound__s0"]["resumed"] == 1
+
+
 def test_append_survives_a_truncated_last_line(tmp_path):
     path = tmp_path / "runs.jsonl"
     _bench_io.append_record(path, {"key": "a", "final_score": 1.0})
