@@ -4,10 +4,11 @@
     python benchmarks/throughput.py --obs-dim 17 --act-dim 6 --dataset-size 2000000 --memory
 
 Prints one JSON object: our phases (estimator pretraining in iterations/s, both estimators; weight computation
-in samples/s; policy updates/s), the same for ``benchmarks/reference_loop.py`` (the public code's structure:
-estimators re-run on every batch, an actor update every 2nd iteration), the projected wall time of the paper's
-budget (1e5 estimator iterations, W for all of D, 5e5 policy updates) for both, their ratios, and with
-``--memory`` the peak resident memory of a process that holds the dataset for training (measured in a fresh
+in samples/s; policy updates/s, alone and per seed with ``--stack-seeds`` seeds trained as one batched model),
+the same for ``benchmarks/reference_loop.py`` (the public code's structure: estimators re-run on every batch, an
+actor update every 2nd iteration), the projected wall time of the paper's budget (1e5 estimator iterations, W for
+all of D, 5e5 policy updates) for both, their ratios, and with ``--memory`` the peak resident memory of a process
+that holds the dataset for training (measured in a fresh
 subprocess so nothing else counts). Rates are medians over ``--repeats`` after a warm-up.
 """
 
@@ -98,6 +99,7 @@ def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
     policy_rate, policy_rates = _median_rate(
         lambda: model.learn(args.policy_updates, log_interval=10**9), args.policy_updates, args.repeats, args.device
     )
+    stacked = measure_stacked(args, model) if args.stack_seeds > 1 else {}
     n_all = args.dataset_size + args.demo_size
     phases = {
         "density_projected_s": PAPER_DENSITY_ITERS / density_rate,
@@ -111,6 +113,37 @@ def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
         **phases,
         "projected_paper_budget_s": sum(phases.values()),
         "repeats": {"density": density_rates, "weights": weight_rates, "policy": policy_rates},
+        **stacked,
+    }
+
+
+def measure_stacked(args: argparse.Namespace, first) -> dict[str, Any]:
+    """Policy updates per second and per seed when ``--stack-seeds`` seeds train as one batched model.
+
+    Fresh models with one estimator step each and ``first``'s W: the policy phase's cost does not depend on them.
+    """
+    from sb3_adr import learn_stacked
+
+    models = []
+    for seed in range(args.stack_seeds):
+        model = synthetic_model(
+            args.obs_dim, args.act_dim, args.dataset_size, args.demo_size, args.device, seed=seed, density_steps=1
+        )
+        model.pretrain_density()
+        model.set_density_weights(first.density_weights)
+        models.append(model)
+    learn_stacked(models, 200, log_interval=10**9)  # warm-up
+    rate, rates = _median_rate(
+        lambda: learn_stacked(models, args.policy_updates, log_interval=10**9, reset_num_timesteps=False),
+        args.policy_updates * len(models),
+        args.repeats,
+        args.device,
+    )
+    return {
+        "stacked_seeds": len(models),
+        "stacked_policy_updates_per_s_per_seed": rate,
+        "stacked_policy_projected_s_per_seed": PAPER_POLICY_UPDATES / rate,
+        "repeats_stacked_policy": rates,
     }
 
 
@@ -176,6 +209,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--density-estimator", default="vqvae", choices=["vqvae", "vae"], help="ours; the reference loop uses a VAE"
     )
+    parser.add_argument(
+        "--stack-seeds", type=int, default=4, help="also time the policy phase of this many seeds stacked (1: skip)"
+    )
     parser.add_argument("--no-reference", action="store_true", help="skip the reference loop")
     parser.add_argument("--memory", action="store_true", help="also measure peak memory in a subprocess")
     args = parser.parse_args(argv)
@@ -193,6 +229,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "policy": ours["policy_updates_per_s"] / reference["policy_updates_per_s"],
             "end_to_end": reference["projected_paper_budget_s"] / ours["projected_paper_budget_s"],
         }
+        if "stacked_policy_updates_per_s_per_seed" in ours:
+            per_seed = ours["stacked_policy_updates_per_s_per_seed"]
+            result["speedup"]["policy_stacked_per_seed"] = per_seed / reference["policy_updates_per_s"]
     if args.memory:
         result["memory"] = peak_memory(args)
     result["config"]["max_rss_mib_this_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
