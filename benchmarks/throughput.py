@@ -86,6 +86,7 @@ def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
         density_steps=args.density_iters,
         density_precision=args.precision,
         density_estimator=args.density_estimator,
+        ade_update=args.ade_update,
     )
     model.density_steps = 10
     model.pretrain_density()  # warm-up
@@ -209,6 +210,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--density-estimator", default="vqvae", choices=["vqvae", "vae"], help="ours; the reference loop uses a VAE"
     )
+    parser.add_argument("--ade-update", default="separate", choices=["separate", "joint"], help="ADR ade_update")
     parser.add_argument(
         "--stack-seeds", type=int, default=4, help="also time the policy phase of this many seeds stacked (1: skip)"
     )

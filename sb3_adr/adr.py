@@ -44,6 +44,7 @@ from sb3_adr.density import (
     DENSITY_ESTIMATORS,
     VAE,
     adversarial_density_term,
+    adversarial_density_term_from_log_density,
     chunked_log_density,
     make_density_estimator,
 )
@@ -101,6 +102,10 @@ class ADR(BaseAlgorithm):
     :param density_kwargs: extra estimator arguments (``hidden_dim``, ``latent_dim``, ``beta``,
         ``codebook_size``, ``straight_through``)
     :param ade_weight: lambda, the weight of the ADE term in the expert estimator's loss (1.0; 0 = "without ADE")
+    :param ade_update: how the expert estimator minimises ``ELBO + lambda * ADE`` each step: ``"separate"`` (the
+        public code: an ELBO step on a D* batch, then an ADE step on another D* batch and a D^ batch) or
+        ``"joint"`` (one step on the sum, as the paper's Eq. 7 is written, from one pass over a D^ and a D* batch:
+        about 1.3x cheaper; see docs/performance.md)
     :param n_importance_samples: L, importance samples of the log-density (1)
     :param normalize_observations: normalise observations with D's statistics (kept inside the saved policy)
     :param density_from: path of estimators saved by ``save_density``, reused instead of pretraining
@@ -140,6 +145,7 @@ class ADR(BaseAlgorithm):
         density_batch_size: int = 64,
         density_kwargs: dict[str, Any] | None = None,
         ade_weight: float = 1.0,
+        ade_update: str = "separate",
         n_importance_samples: int = 1,
         normalize_observations: bool = True,
         density_from: str | Path | None = None,
@@ -163,6 +169,8 @@ class ADR(BaseAlgorithm):
             )
         if density_precision not in ("float32", "bfloat16"):
             raise ValueError(f"Unknown density_precision={density_precision!r}: choose 'float32' or 'bfloat16'.")
+        if ade_update not in ("separate", "joint"):
+            raise ValueError(f"Unknown ade_update={ade_update!r}: choose 'separate' (public code) or 'joint' (Eq. 7).")
         if policy_data not in ("all", "demonstrations"):
             raise ValueError(f"Unknown policy_data={policy_data!r}: choose 'all' (D^ u D*) or 'demonstrations'.")
         for name, value in [
@@ -193,6 +201,7 @@ class ADR(BaseAlgorithm):
         self.density_batch_size = density_batch_size
         self.density_kwargs = dict(density_kwargs or {})
         self.ade_weight = float(ade_weight)
+        self.ade_update = ade_update
         self.n_importance_samples = n_importance_samples
         self.normalize_observations = normalize_observations
         self.density_from = None if density_from is None else str(density_from)
@@ -349,9 +358,10 @@ class ADR(BaseAlgorithm):
     def pretrain_density(self) -> None:
         """Phase 1: train both estimators, ``density_steps`` each, side by side; then freeze them.
 
-        Per step, as the public code: the expert estimator takes one ELBO step on a D* batch and then one step
-        on ``ade_weight`` x the ADE term (a D* and a D^ batch); the sub-optimal estimator one ELBO step on a D^
-        batch (lambda = 0, which the paper says suffices).
+        Per step, as the public code (``ade_update="separate"``): the expert estimator takes one ELBO step on a
+        D* batch and then one step on ``ade_weight`` x the ADE term (a D* and a D^ batch); with ``"joint"`` one
+        step on the sum (paper Eq. 7). The sub-optimal estimator takes one ELBO step on a D^ batch (lambda = 0,
+        which the paper says suffices).
         """
         if not self._has_tensors():
             self._training_tensors()
@@ -388,9 +398,21 @@ class ADR(BaseAlgorithm):
         generator = self._generator
         expert_obs, expert_act = self._sample("expert", self.density_batch_size)
         sub_obs, sub_act = self._sample("suboptimal", self.density_batch_size)
+        if self.ade_update == "joint" and self.ade_weight > 0:
+            expert_elbo, ade = self._joint_expert_step(expert_optimizer, expert_obs, expert_act, sub_obs, sub_act)
+        else:
+            expert_elbo, ade = self._separate_expert_steps(expert_optimizer, expert_obs, expert_act, sub_obs, sub_act)
+        with self._density_autocast():
+            sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
+        sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
+        return th.stack([expert_elbo, ade.detach(), sub_elbo])
+
+    def _separate_expert_steps(self, optimizer, expert_obs, expert_act, sub_obs, sub_act):
+        """The public code's two expert steps: ELBO on this D* batch, then ADE on a fresh D* batch and D^."""
+        generator = self._generator
         with self._density_autocast():
             expert_loss = self.expert_density.elbo_loss(expert_obs, expert_act, generator)
-        expert_elbo = self._optimizer_step(expert_optimizer, expert_loss)
+        expert_elbo = self._optimizer_step(optimizer, expert_loss)
         ade = th.zeros((), device=self.device)
         if self.ade_weight > 0:
             expert_obs, expert_act = self._sample("expert", self.density_batch_size)
@@ -398,11 +420,22 @@ class ADR(BaseAlgorithm):
                 ade = adversarial_density_term(
                     self.expert_density, expert_obs, expert_act, sub_obs, sub_act, self.n_importance_samples, generator
                 )
-            self._optimizer_step(expert_optimizer, self.ade_weight * ade)
+            self._optimizer_step(optimizer, self.ade_weight * ade)
+        return expert_elbo, ade
+
+    def _joint_expert_step(self, optimizer, expert_obs, expert_act, sub_obs, sub_act):
+        """One step on ``ELBO(D* batch) + lambda * ADE(D^ batch, D* batch)``, from one pass over both batches."""
         with self._density_autocast():
-            sub_loss = self.suboptimal_density.elbo_loss(sub_obs, sub_act, generator)
-        sub_elbo = self._optimizer_step(suboptimal_optimizer, sub_loss)
-        return th.stack([expert_elbo, ade.detach(), sub_elbo])
+            elbo, log_density = self.expert_density.elbo_loss_and_log_density(
+                th.cat([sub_obs, expert_obs]),
+                th.cat([sub_act, expert_act]),
+                elbo_from=len(sub_obs),
+                n_samples=self.n_importance_samples,
+                generator=self._generator,
+            )
+            ade = adversarial_density_term_from_log_density(log_density, len(sub_obs))
+        self._optimizer_step(optimizer, elbo + self.ade_weight * ade)
+        return elbo.detach(), ade
 
     def _freeze_estimators(self) -> None:
         """Phases 2 and 3 use the estimators as fixed functions: eval mode, no parameter gradients."""

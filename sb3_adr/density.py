@@ -53,13 +53,32 @@ def importance_sampled_log_density(
     :param generator: random generator of the latent samples (the model's own, for reproducibility)
     :return: ``(N,)`` log-densities
     """
-    shape = (n_samples, *posterior_mean.shape)
-    noise = th.randn(shape, dtype=posterior_mean.dtype, device=posterior_mean.device, generator=generator)
-    latents = posterior_mean + th.exp(posterior_log_std) * noise
-    log_likelihood = gaussian_log_prob(actions, decoder_mean(latents), decoder_log_std)
+    latents = sample_posterior(posterior_mean, posterior_log_std, n_samples, generator)
+    return log_density_from_samples(
+        actions, decoder_mean(latents), latents, posterior_mean, posterior_log_std, decoder_log_std
+    )
+
+
+def sample_posterior(mean: th.Tensor, log_std: th.Tensor, n_samples: int, generator: th.Generator | None):
+    """``n_samples`` reparameterised draws ``(L, N, latent)`` of ``q(z|s,a)``."""
+    noise = th.randn((n_samples, *mean.shape), dtype=mean.dtype, device=mean.device, generator=generator)
+    return mean + th.exp(log_std) * noise
+
+
+def log_density_from_samples(
+    actions: th.Tensor,
+    decoded: th.Tensor,
+    latents: th.Tensor,
+    posterior_mean: th.Tensor,
+    posterior_log_std: th.Tensor,
+    decoder_log_std: float,
+) -> th.Tensor:
+    """The importance-sampling estimate of :func:`importance_sampled_log_density` from drawn latents
+    ``(L, N, latent)`` and their decoded actions ``(L, N, act_dim)``."""
+    log_likelihood = gaussian_log_prob(actions, decoded, decoder_log_std)
     log_prior = gaussian_log_prob(latents, th.zeros_like(latents), 0.0)
     log_proposal = gaussian_log_prob(latents, posterior_mean, posterior_log_std)
-    return th.logsumexp(log_likelihood + log_prior - log_proposal, dim=0) - math.log(n_samples)
+    return th.logsumexp(log_likelihood + log_prior - log_proposal, dim=0) - math.log(len(latents))
 
 
 def _mlp(in_dim: int, hidden: int, out_dim: int, n_hidden: int = 2, final_relu: bool = False) -> nn.Sequential:
@@ -125,10 +144,13 @@ class VAE(nn.Module):
         return (observations - self.obs_mean) / self.obs_std
 
     def posterior(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        """Mean and log std of ``q(z|s,a)`` and the auxiliary loss (0 for a VAE). ``obs`` is normalised."""
+        """Mean and log std of ``q(z|s,a)`` and the auxiliary loss per row ``(N,)`` (0 for a VAE).
+
+        ``obs`` is normalised.
+        """
         hidden = self.encoder(th.cat([obs, actions], dim=-1))
         log_std = self.log_std_head(hidden).float().clamp(LOG_STD_MIN, LOG_STD_MAX)
-        return self.mean_head(hidden).float(), log_std, hidden.new_zeros((), dtype=th.float32)
+        return self.mean_head(hidden).float(), log_std, hidden.new_zeros(len(hidden), dtype=th.float32)
 
     def decode(self, obs: th.Tensor, latents: th.Tensor) -> th.Tensor:
         """Decoded action for normalised ``obs`` ``(N, obs_dim)`` and latents ``(..., N, latent)``."""
@@ -146,11 +168,34 @@ class VAE(nn.Module):
         """
         obs = self.normalize(observations)
         mean, log_std, aux_loss = self.posterior(obs, actions)
-        noise = th.randn(mean.shape, dtype=mean.dtype, device=mean.device, generator=generator)
-        latents = mean + th.exp(log_std) * noise
-        reconstruction = F.mse_loss(self.decode(obs, latents), actions)
+        latents = sample_posterior(mean, log_std, 1, generator)[0]
+        return self._negative_elbo(self.decode(obs, latents), actions, mean, log_std, aux_loss)
+
+    def _negative_elbo(self, decoded, actions, mean, log_std, aux_loss) -> th.Tensor:
+        reconstruction = F.mse_loss(decoded, actions)
         kl = (-log_std + 0.5 * (th.exp(2.0 * log_std) + mean.pow(2)) - 0.5).mean()
-        return reconstruction + self.beta * kl + aux_loss
+        return reconstruction + self.beta * kl + aux_loss.mean()
+
+    def elbo_loss_and_log_density(
+        self,
+        observations: th.Tensor,
+        actions: th.Tensor,
+        elbo_from: int,
+        n_samples: int = 1,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """One pass for the paper's ``J(Theta*) = E_D*[L_ELBO] + lambda J_ADE`` (Eq. 7) as a single step: the
+        negative ELBO of rows ``elbo_from:`` (the D* batch; its first latent sample) and the importance-sampled
+        ``log p(a|s)`` of every row, from the same encoder and decoder passes.
+        """
+        obs = self.normalize(observations)
+        mean, log_std, aux_loss = self.posterior(obs, actions)
+        latents = sample_posterior(mean, log_std, n_samples, generator)
+        decoded = self.decode(obs, latents)
+        rows = slice(elbo_from, None)
+        elbo = self._negative_elbo(decoded[0, rows], actions[rows], mean[rows], log_std[rows], aux_loss[rows])
+        log_density = log_density_from_samples(actions, decoded, latents, mean, log_std, self.decoder_log_std)
+        return elbo, log_density
 
     def log_density(
         self, observations: th.Tensor, actions: th.Tensor, n_samples: int = 1, generator: th.Generator | None = None
@@ -208,11 +253,12 @@ class VQVAE(VAE):
         self.codebook.weight.data.uniform_(-1.0 / self.codebook_size, 1.0 / self.codebook_size)
 
     def quantize(self, encoded: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Nearest codebook vectors of ``encoded`` ``(N, hidden)`` and the VQ loss."""
+        """Nearest codebook vectors of ``encoded`` ``(N, hidden)`` and the VQ loss of each row ``(N,)``."""
         codebook = self.codebook.weight
         distances = encoded.pow(2).sum(-1, keepdim=True) - 2.0 * encoded @ codebook.T + codebook.pow(2).sum(-1)
         quantized = codebook[distances.argmin(dim=-1)]
-        vq_loss = F.mse_loss(encoded, quantized.detach()) + F.mse_loss(quantized, encoded.detach())
+        # per row, so that a pass over D* and D^ rows can keep the ELBO's VQ loss to the D* rows
+        vq_loss = (encoded - quantized.detach()).pow(2).mean(-1) + (quantized - encoded.detach()).pow(2).mean(-1)
         if self.straight_through:
             quantized = encoded + (quantized - encoded).detach()
         return quantized, vq_loss
@@ -255,8 +301,12 @@ def adversarial_density_term(
     log_p = estimator.log_density(
         th.cat([suboptimal_obs, expert_obs]), th.cat([suboptimal_actions, expert_actions]), n_samples, generator
     )
-    squashed = th.sigmoid(th.exp(log_p.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
-    n_suboptimal = len(suboptimal_obs)
+    return adversarial_density_term_from_log_density(log_p, len(suboptimal_obs))
+
+
+def adversarial_density_term_from_log_density(log_density: th.Tensor, n_suboptimal: int) -> th.Tensor:
+    """The ADE term from ``log P*`` of ``n_suboptimal`` D^ rows followed by D* rows."""
+    squashed = th.sigmoid(th.exp(log_density.clamp(max=_MAX_LOG_DENSITY_FOR_EXP)))
     return squashed[:n_suboptimal].mean() - squashed[n_suboptimal:].mean()
 
 

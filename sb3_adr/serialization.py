@@ -49,6 +49,7 @@ HYPERPARAMETERS = (
     "density_batch_size",
     "density_kwargs",
     "ade_weight",
+    "ade_update",
     "n_importance_samples",
     "normalize_observations",
     "density_from",

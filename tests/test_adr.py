@@ -270,3 +270,26 @@ def test_max_expert_density_never_updates_the_frozen_estimator(hopper_ids):
     model.learn(10)
     assert all(th.equal(before[k], v) for k, v in model.expert_density.state_dict().items())
     assert all(p.grad is None for p in model.expert_density.parameters())
+
+
+@pytest.mark.parametrize("ade_update", ["separate", "joint"])
+def test_both_ade_updates_train_an_expert_density_that_separates_d_star_from_d_hat(hopper_ids, tmp_path, ade_update):
+    model = make(hopper_ids, ade_update=ade_update, density_steps=300)
+    model.pretrain_density()
+    weights = model.compute_density_weights()
+    n_sub = model._n_suboptimal
+    # W = log P^ - log P*: lower on the demonstrations than on the random D^
+    assert weights[n_sub:].mean() < weights[:n_sub].mean() - 0.2
+    model.save(tmp_path / "m")
+    assert ADR.load(tmp_path / "m").ade_update == ade_update
+
+
+def test_joint_ade_update_is_one_expert_step_per_iteration(hopper_ids, monkeypatch):
+    model = make(hopper_ids, ade_update="joint", density_steps=7)
+    steps = []
+    original = ADR._optimizer_step
+    monkeypatch.setattr(
+        ADR, "_optimizer_step", staticmethod(lambda opt, loss: steps.append(opt) or original(opt, loss))
+    )
+    model.pretrain_density()
+    assert len(steps) == 14  # expert + sub-optimal, once each per iteration ("separate" takes 21)

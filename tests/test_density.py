@@ -10,6 +10,7 @@ from sb3_adr.density import (
     VAE,
     VQVAE,
     adversarial_density_term,
+    adversarial_density_term_from_log_density,
     chunked_log_density,
     gaussian_log_prob,
     importance_sampled_log_density,
@@ -114,6 +115,32 @@ def test_ade_term_raises_expert_density_on_demos_and_lowers_it_on_dataset():
     assert after[1] < before[1], "ADE must lower log P* on D^"
 
 
+@pytest.mark.parametrize("estimator_class", [VAE, VQVAE])
+def test_joint_pass_gives_the_log_density_and_the_elbo_of_the_demonstration_rows(estimator_class):
+    """``elbo_loss_and_log_density`` (the ``ade_update="joint"`` step) computes what the separate calls do."""
+    th.manual_seed(0)
+    estimator = estimator_class(3, 2, -np.ones(2), np.ones(2), hidden_dim=32)
+    obs, actions = th.randn(40, 3), th.rand(40, 2) * 2 - 1
+    k = 24  # rows k: play the D* batch
+    generator = th.Generator().manual_seed(5)
+    _, joint_log_density = estimator.elbo_loss_and_log_density(obs, actions, k, n_samples=3, generator=generator)
+    generator = th.Generator().manual_seed(5)
+    separate_log_density = estimator.log_density(obs, actions, n_samples=3, generator=generator)
+    th.testing.assert_close(joint_log_density, separate_log_density)  # the same draws, the same estimate
+    # the ELBO term is that of the D* rows alone: equal in expectation over the latent noise
+    generator = th.Generator().manual_seed(6)
+    joint = [estimator.elbo_loss_and_log_density(obs, actions, k, generator=generator)[0] for _ in range(400)]
+    alone = [estimator.elbo_loss(obs[k:], actions[k:], generator=generator) for _ in range(400)]
+    assert abs(th.stack(joint).mean() - th.stack(alone).mean()) < 0.02 * th.stack(alone).mean()
+    # and the D^ rows do not enter it: changing them leaves it as it was (same draws)
+    elbo, changed = (
+        estimator.elbo_loss_and_log_density(o, actions, k, generator=th.Generator().manual_seed(7))[0]
+        for o in (obs, th.cat([obs[:k] * 50, obs[k:]]))
+    )
+    th.testing.assert_close(elbo, changed)
+    assert adversarial_density_term_from_log_density(separate_log_density, k).shape == ()
+
+
 def test_ade_term_has_no_nan_gradient_for_huge_log_densities(monkeypatch):
     estimator = VAE(3, 2, -np.ones(2), np.ones(2), hidden_dim=16)
     monkeypatch.setattr(estimator, "log_density", lambda o, a, n=1, g=None: (a.sum(-1) * 1e4).requires_grad_())
@@ -131,7 +158,7 @@ def test_vq_quantizes_to_codebook_rows_and_straight_through_reaches_the_encoder(
         quantized, vq_loss = estimator.quantize(encoded)
         rows = estimator.codebook.weight
         assert all(any(th.allclose(q, r, atol=1e-6) for r in rows) for q in quantized.detach())
-        assert th.isfinite(vq_loss)
+        assert vq_loss.shape == (5,) and th.isfinite(vq_loss).all()  # per row
         obs, actions = th.randn(16, 3), th.rand(16, 2)
         mean, _, _ = estimator.posterior(obs, actions)
         mean.sum().backward()  # only the heads' path, no VQ loss

@@ -38,6 +38,7 @@ def make(hopper_ids, env="Hopper-v5", **kwargs):
         ({"density_learning_rate": -1e-3}, "`density_learning_rate` must be a positive number"),
         ({"ade_weight": -1.0}, "`ade_weight` must be a number >= 0"),
         ({"policy_data": "expert"}, "Unknown policy_data"),
+        ({"ade_update": "both"}, "Unknown ade_update='both'"),
     ],
 )
 def test_bad_hyperparameters_are_refused_with_the_name_and_the_fix(hopper_ids, kwargs, match):
