@@ -54,6 +54,8 @@ def learn_stacked(
     :return: the models, trained
     """
     models = list(models)
+    if not (isinstance(log_interval, int) and log_interval > 0):
+        raise ValueError(f"`log_interval` must be a positive integer, got {log_interval!r}.")
     _check_compatible(models)
     if not reset_num_timesteps and len({model.num_timesteps for model in models}) != 1:
         raise ValueError(
@@ -82,6 +84,8 @@ def _check_compatible(models: list[ADR]) -> None:
     for model in models:
         if not isinstance(model, ADR):
             raise TypeError(f"learn_stacked trains ADR models, got {type(model).__name__}.")
+    if len({id(model) for model in models}) != len(models):
+        raise ValueError("learn_stacked: the same model is passed twice; pass each seed's model once.")
     if models[0].objective == "max_expert_density":
         raise ValueError(
             'learn_stacked does not support objective="max_expert_density" (it backpropagates through each '

@@ -112,6 +112,11 @@ def test_max_expert_density_and_other_data_are_refused(hopper_ids):
         learn_stacked([make(hopper_ids, 0), other], 10)
     with pytest.raises(ValueError, match="at least one"):
         learn_stacked([], 10)
+    model = make(hopper_ids, 0)
+    with pytest.raises(ValueError, match="passed twice"):
+        learn_stacked([model, model], 10)
+    with pytest.raises(ValueError, match="log_interval"):
+        learn_stacked([model], 10, log_interval=0)
 
 
 def test_models_at_different_update_counts_are_refused(hopper_ids):
