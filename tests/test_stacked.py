@@ -124,3 +124,26 @@ def test_models_at_different_update_counts_are_refused(hopper_ids):
     ahead.learn(10)
     with pytest.raises(ValueError, match="different update counts"):
         learn_stacked([ahead, behind], 10, reset_num_timesteps=False)
+
+
+def test_ctrl_c_leaves_each_model_with_the_updates_done_so_far(hopper_ids, monkeypatch, tmp_path):
+    from sb3_adr import stacked
+
+    models = [make(hopper_ids, seed) for seed in SEEDS[:2]]
+    before = [p.clone() for p in models[0].policy.parameters()]
+    calls = []
+    original = stacked._StackedPolicies._sample_indices
+
+    def interrupt_on_the_sixth_batch(self):
+        calls.append(1)
+        if len(calls) == 6:
+            raise KeyboardInterrupt
+        return original(self)
+
+    monkeypatch.setattr(stacked._StackedPolicies, "_sample_indices", interrupt_on_the_sixth_batch)
+    with pytest.raises(KeyboardInterrupt):
+        learn_stacked(models, 100)
+    assert [model.num_timesteps for model in models] == [5, 5]
+    assert any(not th.equal(a, b) for a, b in zip(before, models[0].policy.parameters()))  # written back
+    models[0].save(tmp_path / "interrupted")
+    assert ADR.load(tmp_path / "interrupted").num_timesteps == 5
