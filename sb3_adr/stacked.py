@@ -21,6 +21,7 @@ through each seed's own expert estimator, so it is not supported here; train tho
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Sequence
 
@@ -29,8 +30,6 @@ from torch import nn
 
 from sb3_adr.adr import ADR
 from sb3_adr.objectives import LOSSES
-
-_ADAM_HYPERPARAMETERS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize", "fused", "foreach")
 
 
 def learn_stacked(
@@ -67,6 +66,8 @@ def learn_stacked(
             model._training_tensors()
     _check_same_data(models)  # before phases 1-2, which may take minutes
     stops = [model._setup_policy_phase(total_timesteps, reset_num_timesteps, tb_log_name) for model in models]
+    for model in models:
+        model._freeze_estimators()  # as learn() does: the estimators are fixed functions from here on
     coefficients = th.stack([c.to(models[0].device) for _, c, _ in stops])
     weights = [w for _, _, w in stops]
     stacked = _StackedPolicies(models)
@@ -96,19 +97,24 @@ def _check_compatible(models: list[ADR]) -> None:
         values = [getattr(model, name) for model in models]
         if any(value != values[0] for value in values):
             raise ValueError(f"learn_stacked: the models differ in `{name}` ({values}); stack seeds of one setting.")
+    for model in models:
+        # Adam and its subclasses (AdamW) are elementwise: one over stacked parameters is one per seed
+        if not isinstance(model.policy.optimizer, th.optim.Adam):
+            raise ValueError(
+                f"learn_stacked: the policy optimizer must be Adam (the default) or a subclass such as AdamW, got "
+                f"{type(model.policy.optimizer).__name__}."
+            )
     for model in models[1:]:
         if not _same_architecture(first.policy.mlp, model.policy.mlp):
             raise ValueError("learn_stacked: the models' policy networks differ (net_arch / activation_fn).")
         if first.policy.normalize_observations != model.policy.normalize_observations:
             raise ValueError("learn_stacked: the models differ in `normalize_observations`.")
-        if type(first.policy.optimizer) is not type(model.policy.optimizer) or not isinstance(
-            model.policy.optimizer, th.optim.Adam
-        ):
-            raise ValueError("learn_stacked: every model's policy optimizer must be Adam (the default).")
-        if _adam_settings(first) != _adam_settings(model):
+        if type(first.policy.optimizer) is not type(model.policy.optimizer):
+            raise ValueError("learn_stacked: the models' policy optimizers are of different classes.")
+        if _optimizer_settings(first) != _optimizer_settings(model):
             raise ValueError(
-                f"learn_stacked: the models' optimizer settings differ ({_adam_settings(first)} vs "
-                f"{_adam_settings(model)})."
+                f"learn_stacked: the models' optimizer settings differ ({_optimizer_settings(first)} vs "
+                f"{_optimizer_settings(model)})."
             )
         if model.lr_schedule(1.0) != first.lr_schedule(1.0) or model.lr_schedule(0.0) != first.lr_schedule(0.0):
             raise ValueError("learn_stacked: the models' learning-rate schedules differ.")
@@ -144,9 +150,22 @@ def _same_architecture(a: nn.Sequential, b: nn.Sequential) -> bool:
     return True
 
 
-def _adam_settings(model: ADR) -> dict:
+def _optimizer_settings(model: ADR, with_lr: bool = False) -> dict:
+    """Every setting of the policy optimizer's (single) parameter group; ``lr`` follows the schedule."""
     group = model.policy.optimizer.param_groups[0]
-    return {key: group.get(key) for key in _ADAM_HYPERPARAMETERS if key != "lr"}
+    return {key: value for key, value in group.items() if key != "params" and (with_lr or key != "lr")}
+
+
+def _same_optimizer(optimizer: th.optim.Optimizer, params: list[th.Tensor]) -> th.optim.Optimizer:
+    """An optimizer of ``optimizer``'s class over ``params`` with every one of its settings (checked)."""
+    cls = type(optimizer)
+    group = {key: value for key, value in optimizer.param_groups[0].items() if key != "params"}
+    accepted = inspect.signature(cls).parameters
+    new = cls(params, **{key: value for key, value in group.items() if key in accepted})
+    built = {key: value for key, value in new.param_groups[0].items() if key != "params"}
+    if built != group:  # a setting the constructor does not take, set some other way: refuse rather than drift
+        raise ValueError(f"learn_stacked cannot rebuild the policy optimizer {cls.__name__} with settings {group}.")
+    return new
 
 
 class _StackedPolicies:
@@ -172,9 +191,7 @@ class _StackedPolicies:
         self.obs_std = th.stack([p.obs_std for p in policies]).unsqueeze(1)
         self.action_scale = th.stack([p.action_scale for p in policies]).unsqueeze(1)
         self.action_bias = th.stack([p.action_bias for p in policies]).unsqueeze(1)
-        group = first.policy.optimizer.param_groups[0]
-        settings = {key: group[key] for key in _ADAM_HYPERPARAMETERS if key in group and group[key] is not None}
-        self.optimizer = th.optim.Adam(self.params, **settings)
+        self.optimizer = _same_optimizer(first.policy.optimizer, self.params)
         self._load_optimizer_state()
 
     @staticmethod
@@ -295,6 +312,9 @@ class _StackedPolicies:
         for model in self.models:
             model._update_current_progress_remaining(model.num_timesteps, stop)
             model._update_learning_rate(model.policy.optimizer)
-        lr = self.models[0].policy.optimizer.param_groups[0]["lr"]
+        rates = [model.policy.optimizer.param_groups[0]["lr"] for model in self.models]
+        if any(rate != rates[0] for rate in rates):
+            raise ValueError(f"learn_stacked: the models' learning-rate schedules differ ({rates} at this point).")
+        lr = rates[0]
         for group in self.optimizer.param_groups:
             group["lr"] = lr

@@ -40,6 +40,31 @@ def test_stacked_training_follows_separate_runs(hopper_ids, objective):
     assert max_parameter_difference(stacked[0], stacked[1]) > 1e-3
 
 
+def linear_schedule(progress_remaining: float) -> float:
+    return 1e-3 * progress_remaining
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"learning_rate": linear_schedule},
+        {"policy_kwargs": {"optimizer_kwargs": {"weight_decay": 1e-3, "amsgrad": True, "fused": False}}},
+        {"policy_kwargs": {"optimizer_class": th.optim.AdamW}},
+        {"objective": "unweighted", "policy_data": "demonstrations"},
+    ],
+    ids=["lr-schedule", "weight-decay-amsgrad-unfused", "adamw", "bc-on-demonstrations"],
+)
+def test_stacked_training_follows_separate_runs_with_other_settings(hopper_ids, settings):
+    separate = [make(hopper_ids, seed, **settings) for seed in SEEDS[:2]]
+    stacked = [make(hopper_ids, seed, **settings) for seed in SEEDS[:2]]
+    for model in separate:
+        model.learn(60, log_interval=20)  # the schedule is re-read every log interval
+    learn_stacked(stacked, 60, log_interval=20)
+    for a, b in zip(separate, stacked):
+        assert a.policy.optimizer.param_groups[0]["lr"] == b.policy.optimizer.param_groups[0]["lr"]
+        assert max_parameter_difference(a, b) < 1e-4
+
+
 def test_optimizer_state_is_written_back_so_training_continues_alone(hopper_ids):
     separate = make(hopper_ids, 0)
     separate.learn(80, log_interval=40)
@@ -48,9 +73,12 @@ def test_optimizer_state_is_written_back_so_training_continues_alone(hopper_ids)
     stacked[0].learn(40, log_interval=40, reset_num_timesteps=False)  # Adam moments came back from the stack
     assert stacked[0].num_timesteps == 80
     assert max_parameter_difference(separate, stacked[0]) < 1e-4
-    # and a model trained alone can join a stack later
-    learn_stacked([separate, stacked[0]], 20, reset_num_timesteps=False)
+    # and a model trained alone joins a stack with its own Adam moments: it goes on as it would alone
+    learn_stacked([stacked[0], separate], 20, reset_num_timesteps=False)
+    alone_copy_of_separate = make(hopper_ids, 0)
+    alone_copy_of_separate.learn(100, log_interval=40)
     assert separate.num_timesteps == stacked[0].num_timesteps == 100
+    assert max_parameter_difference(separate, alone_copy_of_separate) < 1e-4
 
 
 def test_stacked_runs_match_separate_runs_statistically(hopper_ids):
@@ -101,6 +129,16 @@ def test_incompatible_models_are_refused_with_the_setting_named(hopper_ids, chan
     models = [make(hopper_ids, 0), make(hopper_ids, 2, **change)]
     with pytest.raises(ValueError, match=message):
         learn_stacked(models, 10)
+
+
+def test_other_optimizers_and_schedules_of_another_shape_are_refused(hopper_ids):
+    sgd = make(hopper_ids, 0, policy_kwargs={"optimizer_class": th.optim.SGD})
+    with pytest.raises(ValueError, match="must be Adam"):
+        learn_stacked([sgd], 10)
+    # the same learning rate at the start and the end, not in between
+    curved = make(hopper_ids, 2, learning_rate=lambda progress: 1e-3 * progress**2)
+    with pytest.raises(ValueError, match="learning-rate schedules differ"):
+        learn_stacked([make(hopper_ids, 0, learning_rate=linear_schedule), curved], 40, log_interval=20)
 
 
 def test_max_expert_density_and_other_data_are_refused(hopper_ids):
