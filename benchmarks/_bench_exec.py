@@ -119,11 +119,13 @@ def make_executor(execute: Callable[[Any], dict], backend: str, jobs: int | None
 # ------------------------------------------------------------------------------------------------ scheduling
 @dataclass
 class Outcome:
-    """What the loop saw: records of finished runs, failures (key -> message), density job results."""
+    """What the loop saw: records of finished runs, failures (key -> message), density job results, and the seed
+    groups that failed as a group (key -> message) and were run seed by seed instead."""
 
     records: list[dict] = field(default_factory=list)
     failures: dict[str, str] = field(default_factory=dict)
     density: dict[str, dict] = field(default_factory=dict)
+    unstacked: dict[str, str] = field(default_factory=dict)  # seed groups that failed and ran seed by seed
 
 
 def _dependencies(unit: RunJob | RunGroup) -> list[str]:
@@ -153,10 +155,30 @@ def _initial_queue(plan: Plan, done_density: set[str], stack: bool) -> tuple[lis
     return queue, waiting
 
 
-def _runs_of(unit: DensityJob | RunJob | RunGroup) -> list[RunJob]:
-    if isinstance(unit, RunGroup):
-        return list(unit.runs)
-    return [unit] if isinstance(unit, RunJob) else []
+def _release(waiting: list[tuple[RunJob | RunGroup, set]], done_key: str | None) -> list[RunJob | RunGroup]:
+    """Mark density job ``done_key`` finished; remove and return (in plan order) the units with nothing pending."""
+    for _, pending in waiting:
+        pending.discard(done_key)
+    ready = [unit for unit, pending in waiting if not pending]
+    waiting[:] = [(unit, pending) for unit, pending in waiting if pending]
+    return ready
+
+
+def _drop_dependents(waiting: list[tuple[RunJob | RunGroup, set]], failed_key: str) -> list[RunJob]:
+    """The runs that need the failed density job ``failed_key``, removed from ``waiting``; a seed group keeps
+    its other seeds (as a smaller group, or a single run), still waiting on their own density jobs."""
+    failed: list[RunJob] = []
+    kept: list[tuple[RunJob | RunGroup, set]] = []
+    for unit, pending in waiting:
+        runs = list(unit.runs) if isinstance(unit, RunGroup) else [unit]
+        lost = [run for run in runs if run.density is not None and run.density.key == failed_key]
+        failed += lost
+        rest = [run for run in runs if run not in lost]
+        if rest:
+            smaller = RunGroup(tuple(rest)) if len(rest) > 1 else rest[0]
+            kept.append((smaller, pending - {failed_key}))
+    waiting[:] = kept
+    return failed
 
 
 def run_plan(
@@ -190,27 +212,27 @@ def run_plan(
             job = in_flight.pop(future)
             error = future.exception()
             if isinstance(job, DensityJob):
-                dependents = [unit for unit, pending in waiting if job.key in pending]
                 if error is None:
                     outcome.density[job.key] = future.result()
                     if on_density is not None:
                         on_density(future.result())
-                for _, pending in waiting:
-                    pending.discard(job.key)
-                # a failed estimator pair fails its dependents; the others run once nothing is pending
-                ready = [unit for unit, pending in waiting if not pending and not (error and unit in dependents)]
-                waiting[:] = [(u, p) for u, p in waiting if p and not (error and u in dependents)]
-                queue[:0] = ready
-                if error is not None:
+                    queue[:0] = _release(waiting, job.key)
+                else:
                     message = f"{type(error).__name__}: {error}"
                     fail(job, message)
-                    for unit in dependents:
-                        for run in _runs_of(unit):
-                            fail(run, message)
+                    for run in _drop_dependents(waiting, job.key):
+                        fail(run, message)
+                    queue[:0] = _release(waiting, None)
                 continue
             if error is not None:
-                for run in _runs_of(job):
-                    fail(run, f"{type(error).__name__}: {error}")
+                message = f"{type(error).__name__}: {error}"
+                if isinstance(job, RunGroup):
+                    # one seed's failure must not take the others down: run them one by one (each resumes from
+                    # its checkpoint; the failing one fails again, alone)
+                    outcome.unstacked[job.key] = message
+                    queue[:0] = list(job.runs)
+                else:
+                    fail(job, message)
                 continue
             for record in future.result()["records"]:
                 outcome.records.append(record)

@@ -228,6 +228,10 @@ def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[
     finally:
         executor.shutdown()
     bar.close()
+    for key, message in outcome.unstacked.items():
+        print(
+            f"warning: seed group {key} failed as a group ({message}); its seeds were run one by one", file=sys.stderr
+        )
     return outcome.failures
 
 

@@ -21,6 +21,7 @@ BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH_DIR))
 
 import _bench_config  # noqa: E402
+import _bench_exec  # noqa: E402
 import _bench_io  # noqa: E402
 import _bench_worker  # noqa: E402
 import report  # noqa: E402
@@ -233,6 +234,53 @@ def test_stacked_seeds_give_the_records_of_separate_runs(bench, tmp_path):
             [s for _, s in record["evaluations"]], [s for _, s in alone[key]["evaluations"]], atol=0.5
         )
     assert together["smoke__tiny__hopper-medium__adr_upper_bound__s0"]["resumed"] == 1
+
+
+def _scheduling_plan(bench, tmp_path):
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "adr_weighted", "bc_all"])
+    return _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], tmp_path)
+
+
+def _fake_execute(failing: set[str]):
+    """A stand-in worker: density jobs whose key is in ``failing`` raise; runs return a minimal record."""
+
+    def execute(job):
+        if isinstance(job, _bench_config.DensityJob):
+            if job.key in failing:
+                raise RuntimeError(f"estimators of {job.key} diverged")
+            return {"kind": "density", "key": job.key, "path": str(job.path)}
+        runs = list(job.runs) if isinstance(job, _bench_config.RunGroup) else [job]
+        if any(r.key in failing for r in runs):
+            raise FloatingPointError("non-finite loss")
+        return {"kind": "run", "key": job.key, "records": [{"key": r.key} for r in runs]}
+
+    return execute
+
+
+@pytest.mark.parametrize("stack", [False, True])
+def test_a_failed_estimator_pair_fails_only_the_runs_that_need_it(bench, tmp_path, stack):
+    plan = _scheduling_plan(bench, tmp_path)
+    failed_density = next(job.key for job in plan.density_jobs if job.seed == 0)
+    executor = _bench_exec.InlineExecutor(_fake_execute({failed_density}))
+    outcome = _bench_exec.run_plan(plan, executor, on_record=lambda record: None, stack=stack)
+    recorded = sorted(r["key"] for r in outcome.records)
+    # every seed-2 run and the BC run of seed 0 (no estimators) finish; seed 0's ADR runs fail with the reason
+    assert recorded == sorted(run.key for run in plan.runs if run.seed == 2 or run.density is None)
+    failed_runs = {run.key for run in plan.runs if run.seed == 0 and run.density is not None}
+    assert set(outcome.failures) == failed_runs | {failed_density}
+    assert all("diverged" in message for message in outcome.failures.values())
+
+
+def test_a_failed_seed_group_is_run_seed_by_seed(bench, tmp_path):
+    plan = _scheduling_plan(bench, tmp_path)
+    bad_run = next(run.key for run in plan.runs if run.seed == 2 and run.algorithm.name == "adr_weighted")
+    executor = _bench_exec.InlineExecutor(_fake_execute({bad_run}))
+    outcome = _bench_exec.run_plan(plan, executor, on_record=lambda record: None, stack=True)
+    assert sorted(r["key"] for r in outcome.records) == sorted(run.key for run in plan.runs if run.key != bad_run)
+    assert list(outcome.failures) == [bad_run]
+    assert list(outcome.unstacked) == ["smoke__tiny__hopper-medium__adr_weighted__stack-s0-s2"]
 
 
 def test_append_survives_a_truncated_last_line(tmp_path):
