@@ -293,3 +293,14 @@ def test_joint_ade_update_is_one_expert_step_per_iteration(hopper_ids, monkeypat
     )
     model.pretrain_density()
     assert len(steps) == 14  # expert + sub-optimal, once each per iteration ("separate" takes 21)
+
+
+def test_joint_ade_update_uses_the_ade_term_with_its_weight(hopper_ids):
+    """lambda enters the joint step: only the expert estimator changes with it (the draws are the same)."""
+    models = [make(hopper_ids, ade_update="joint", ade_weight=weight, density_steps=20) for weight in (1.0, 3.0)]
+    for model in models:
+        model.pretrain_density()
+    a, b = (dict(m.expert_density.named_parameters()) for m in models)
+    assert max((a[name] - b[name]).abs().max().item() for name in a) > 1e-4
+    for p, q in zip(models[0].suboptimal_density.parameters(), models[1].suboptimal_density.parameters()):
+        assert th.equal(p, q)

@@ -138,7 +138,10 @@ def test_joint_pass_gives_the_log_density_and_the_elbo_of_the_demonstration_rows
         for o in (obs, th.cat([obs[:k] * 50, obs[k:]]))
     )
     th.testing.assert_close(elbo, changed)
-    assert adversarial_density_term_from_log_density(separate_log_density, k).shape == ()
+    # the ADE term: mean sigmoid(P*) on the first (D^) rows minus the same on the D* rows
+    squashed = th.sigmoid(th.exp(separate_log_density))
+    expected = squashed[:k].mean() - squashed[k:].mean()
+    th.testing.assert_close(adversarial_density_term_from_log_density(separate_log_density, k), expected)
 
 
 def test_ade_term_has_no_nan_gradient_for_huge_log_densities(monkeypatch):
