@@ -633,9 +633,10 @@ class ADR(BaseAlgorithm):
             obs, actions = self._observations[index], self._actions[index]
             predicted = self.policy(obs)
             if self.objective == "max_expert_density":
-                log_density = self.expert_density.log_density(
-                    obs, predicted, self.n_importance_samples, self._generator
-                )
+                with self._density_autocast():  # the estimator's matmuls, as in phases 1 and 2
+                    log_density = self.expert_density.log_density(
+                        obs, predicted, self.n_importance_samples, self._generator
+                    )
                 loss = max_expert_density_loss(log_density)
             else:
                 squared_errors = (predicted - actions).pow(2).sum(-1)

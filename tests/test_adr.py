@@ -304,3 +304,19 @@ def test_joint_ade_update_uses_the_ade_term_with_its_weight(hopper_ids):
     assert max((a[name] - b[name]).abs().max().item() for name in a) > 1e-4
     for p, q in zip(models[0].suboptimal_density.parameters(), models[1].suboptimal_density.parameters()):
         assert th.equal(p, q)
+
+
+@pytest.mark.parametrize("objective", ["upper_bound", "max_expert_density"])
+def test_bfloat16_estimators_train_and_give_the_float32_weights_closely(hopper_ids, objective):
+    model = make(hopper_ids, objective=objective, density_precision="bfloat16", ade_update="joint")
+    model.learn(20, log_interval=10)
+    assert all(th.isfinite(p).all() for p in model.policy.parameters())
+    obs, actions = model._observations[:500], model._actions[:500]
+    seed_state = model._generator.get_state()
+    in_bf16 = model.density_weight(obs, actions)
+    model._generator.set_state(seed_state)
+    model.density_precision = "float32"
+    in_fp32 = model.density_weight(obs, actions)
+    assert th.isfinite(in_bf16).all()
+    # the same draws through bfloat16 matmuls: the same weights up to bfloat16's ~3 significant digits
+    assert th.corrcoef(th.stack([in_bf16, in_fp32]))[0, 1] > 0.99
