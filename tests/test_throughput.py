@@ -1,0 +1,56 @@
+"""benchmarks/throughput.py (and compile_check.py) on tiny sizes: the JSON they print has every rate, finite.
+
+The numbers themselves are measured, not tested (docs/performance.md); what is tested is that the scripts run
+and that their projections are the arithmetic they claim.
+"""
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _load(name: str):
+    sys.path.insert(0, str(BENCH_DIR))
+    spec = importlib.util.spec_from_file_location(f"{name}_under_test", BENCH_DIR / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+TINY = [
+    "--obs-dim", "5", "--act-dim", "2", "--dataset-size", "3000", "--demo-size", "200", "--density-iters", "3",
+    "--weight-samples", "500", "--policy-updates", "30", "--reference-density-iters", "2",
+    "--reference-policy-iters", "4", "--repeats", "1",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("extra", [[], ["--precision", "bfloat16", "--ade-update", "joint", "--stack-seeds", "2"]])
+def test_throughput_reports_every_phase_and_the_ratios(extra, capsys):
+    throughput = _load("throughput")
+    result = throughput.main([*TINY, *extra])
+    ours, reference = result["ours"], result["reference"]
+    for key in ("density_iters_per_s", "weight_samples_per_s", "policy_updates_per_s", "projected_paper_budget_s"):
+        assert math.isfinite(ours[key]) and ours[key] > 0, key
+    assert ours["projected_paper_budget_s"] == pytest.approx(
+        ours["density_projected_s"] + ours["weights_projected_s"] + ours["policy_projected_s"]
+    )
+    assert result["speedup"]["policy"] == pytest.approx(
+        ours["policy_updates_per_s"] / reference["policy_updates_per_s"]
+    )
+    if "--stack-seeds" in extra:
+        assert ours["stacked_seeds"] == 2 and ours["stacked_policy_updates_per_s_per_seed"] > 0
+        assert "policy_stacked_per_seed" in result["speedup"]
+    assert '"ours"' in capsys.readouterr().out  # the JSON is printed
+
+
+@pytest.mark.slow
+def test_compile_check_runs_both_variants(monkeypatch, capsys):
+    compile_check = _load("compile_check")
+    monkeypatch.setattr(sys, "argv", ["compile_check.py", "--updates", "5", "--repeats", "1"])
+    compile_check.main()
+    assert '"compiled_updates_per_s"' in capsys.readouterr().out
