@@ -169,7 +169,7 @@ def _same_optimizer(optimizer: th.optim.Optimizer, params: list[th.Tensor]) -> t
 
 
 class _StackedPolicies:
-    """The models' policy MLPs as stacked leaf tensors, with one Adam over them, and the way back."""
+    """The models' policy MLPs as stacked leaf tensors, one optimizer (the models' class) over them, the way back."""
 
     def __init__(self, models: list[ADR]) -> None:
         self.models = models
@@ -177,7 +177,6 @@ class _StackedPolicies:
         self.observations, self.actions = first._observations, first._actions
         self.low, self.high = first._policy_data_range()
         self.layers = list(first.policy.mlp)  # the activation modules are reused (elementwise, stateless)
-        self.linear_index = [i for i, layer in enumerate(self.layers) if isinstance(layer, nn.Linear)]
         self.per_model_params = [self._policy_parameters(model) for model in models]
         # weights stacked as (S, in, out), transposed once here: the batched matmul's weight gradient then comes
         # out in the parameter's own layout (a transposed view cost a copy of every gradient, 20% of an update)
