@@ -6,6 +6,7 @@ download): ADR against BC in a few minutes on 2 cores, then prints and saves a s
     python benchmarks/run_all.py
     python benchmarks/run_all.py --profile standard --source local --tasks 'hopper-*' 'halfcheetah-*' --jobs 2
     python benchmarks/run_all.py --profile standard --backend ray --address auto
+    python benchmarks/run_all.py --profile standard --stack-seeds   # each (task, algorithm)'s seeds as one model
     python benchmarks/report.py --results results/runs.jsonl --out docs/
 
 Tasks, profiles (budgets) and algorithms live in ``benchmarks/configs/*.yaml``. The protocol (DESIGN.md section 4):
