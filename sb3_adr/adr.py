@@ -603,6 +603,7 @@ class ADR(BaseAlgorithm):
             self.density_weights = None
         if self.objective not in ("unweighted", "max_expert_density"):
             weights = self.density_weights if self.density_weights is not None else self.compute_density_weights()
+            weights = weights.to(self.device)  # W assigned directly (e.g. from a CPU file) may be elsewhere
             self._log_weight_statistics(weights)
         coefficients = sample_coefficients(self.objective, weights, n_all, self.weight_temperature, self.max_weight)
         if self.objective == "density_ratio":
