@@ -86,6 +86,14 @@ def first_run(bench):
     return out
 
 
+def _smoke_plan(bench, algorithms: list[str], seeds: list[int], out) -> _bench_config.Plan:
+    """The smoke profile's plan for these algorithms and seeds on the tiny hopper task."""
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    resolved = _bench_config.resolve_algorithms(config, algorithms)
+    return _bench_config.make_plan(tasks, resolved, seeds, config.profiles["smoke"], out)
+
+
 def _records(out: Path) -> list[dict]:
     return _bench_io.read_records(out / "runs.jsonl")
 
@@ -179,10 +187,7 @@ def test_rerun_skips_finished_runs(bench, first_run, capsys):
 
 
 def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, first_run, tmp_path):
-    config = _bench_config.load_config(extra_suites=[bench["suite"]])
-    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
-    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound"])
-    plan = _bench_config.make_plan(tasks, algorithms, [0], config.profiles["smoke"], tmp_path)
+    plan = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path)
     _bench_worker.train_density(plan.density_jobs[0])
     # Simulate a kill after the first evaluation: the run stops with only its checkpoint written.
     assert _bench_worker.train_run(plan.runs[0], max_evaluations=1) is None
@@ -197,10 +202,7 @@ def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, fi
 
 
 def test_stack_seeds_groups_each_task_and_algorithm_but_not_max_ade(bench):
-    config = _bench_config.load_config(extra_suites=[bench["suite"]])
-    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
-    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "adr_max_ade", "bc_all"])
-    plan = _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], "unused")
+    plan = _smoke_plan(bench, ["adr_upper_bound", "adr_max_ade", "bc_all"], [0, 2], "unused")
     units = _bench_config.stack_seeds(plan.runs)
     groups = [unit for unit in units if isinstance(unit, _bench_config.RunGroup)]
     assert sorted(group.runs[0].algorithm.name for group in groups) == ["adr_upper_bound", "bc_all"]
@@ -215,10 +217,7 @@ def test_stacked_seeds_give_the_records_of_separate_runs(bench, tmp_path):
     separate, stacked = tmp_path / "separate", tmp_path / "stacked"
     assert run_all.main(_args(bench, separate, "--algorithms", *algorithms, "--seeds", "0", "2")) == 0
     # seed 0's upper-bound run was killed after one evaluation: the group levels it with seed 2, then stacks them
-    config = _bench_config.load_config(extra_suites=[bench["suite"]])
-    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
-    upper_bound = _bench_config.resolve_algorithms(config, ["adr_upper_bound"])
-    plan = _bench_config.make_plan(tasks, upper_bound, [0], config.profiles["smoke"], stacked)
+    plan = _smoke_plan(bench, ["adr_upper_bound"], [0], stacked)
     _bench_worker.train_density(plan.density_jobs[0])
     assert _bench_worker.train_run(plan.runs[0], max_evaluations=1) is None
     args = _args(bench, stacked, "--algorithms", *algorithms, "--seeds", "0", "2", "--stack-seeds")
@@ -237,10 +236,7 @@ def test_stacked_seeds_give_the_records_of_separate_runs(bench, tmp_path):
 
 
 def _scheduling_plan(bench, tmp_path):
-    config = _bench_config.load_config(extra_suites=[bench["suite"]])
-    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
-    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "adr_weighted", "bc_all"])
-    return _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], tmp_path)
+    return _smoke_plan(bench, ["adr_upper_bound", "adr_weighted", "bc_all"], [0, 2], tmp_path)
 
 
 def _fake_execute(failing: set[str]):
