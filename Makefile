@@ -5,8 +5,10 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
+# d3rlpy (the oracle baselines of benchmarks/run_all.py) pins gymnasium 1.0.0: it gets its own environment.
+ORACLE_VENV ?= .venv-oracle
 
-.PHONY: install run test test-all lint docs clean
+.PHONY: install oracle-venv run test test-all lint docs clean
 
 install: $(VENV)/.installed
 
@@ -16,13 +18,21 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	touch $@
 
+oracle-venv: $(ORACLE_VENV)/.installed
+
+$(ORACLE_VENV)/.installed: benchmarks/oracle-requirements.txt
+	$(PYTHON) -m venv $(ORACLE_VENV)
+	$(ORACLE_VENV)/bin/python -m pip install --quiet "$(TORCH)"
+	$(ORACLE_VENV)/bin/python -m pip install --quiet -r benchmarks/oracle-requirements.txt
+	touch $@
+
 run: install
 	$(PY) benchmarks/run_all.py
 
-test: install
+test: install oracle-venv
 	$(PY) -m pytest -q
 
-test-all: install
+test-all: install oracle-venv
 	$(PY) -m pytest -q -m "slow or not slow"
 
 lint: install
@@ -33,4 +43,4 @@ docs: install
 	$(VENV)/bin/mkdocs build --strict --site-dir site
 
 clean:
-	rm -rf $(VENV) site build *.egg-info
+	rm -rf $(VENV) $(ORACLE_VENV) site build *.egg-info

@@ -22,6 +22,8 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 NON_SUITE_FILES = {"profiles.yaml", "algorithms.yaml", "published.yaml"}
 # Objectives that do not use the density estimators (sb3_adr.objectives.needs_density, without importing torch).
 _OBJECTIVES_WITHOUT_DENSITY = {"unweighted"}
+# What trains an algorithm: sb3_adr's ADR, or d3rlpy in its own virtual environment (_bench_oracle.py).
+ENGINES = ("sb3_adr", "d3rlpy")
 
 
 class ConfigError(ValueError):
@@ -76,11 +78,14 @@ class Algorithm:
 
     :param name: the name written to runs.jsonl
     :param label: readable name for the report
-    :param role: ``adr``, ``baseline`` or ``ablation``
+    :param role: ``adr``, ``baseline``, ``ablation`` or ``oracle`` (uses the true rewards, which ADR does not)
     :param objective: ADR ``objective``
     :param ade_weight: ADR ``ade_weight`` (lambda)
     :param policy_data: ADR ``policy_data``
     :param same_as: another algorithm that computes exactly this one (run once, under that name)
+    :param engine: ``sb3_adr`` (ADR with the settings above) or ``d3rlpy`` (an oracle offline-RL baseline)
+    :param engine_kwargs: the d3rlpy algorithm (``algorithm: iql``) and its hyper-parameters
+    :param domains: the task domains it runs on (empty: all); the plan leaves out the other tasks
     """
 
     name: str
@@ -90,10 +95,16 @@ class Algorithm:
     ade_weight: float = 1.0
     policy_data: str = "all"
     same_as: str | None = None
+    engine: str = "sb3_adr"
+    engine_kwargs: dict[str, Any] = field(default_factory=dict, hash=False)
+    domains: tuple[str, ...] = ()
 
     @property
     def needs_density(self) -> bool:
-        return self.objective not in _OBJECTIVES_WITHOUT_DENSITY
+        return self.engine == "sb3_adr" and self.objective not in _OBJECTIVES_WITHOUT_DENSITY
+
+    def runs_on(self, task: Task) -> bool:
+        return not self.domains or task.domain in self.domains
 
 
 @dataclass(frozen=True)
@@ -256,10 +267,17 @@ def _read_algorithms(path: Path) -> dict[str, Algorithm]:
             ade_weight=float(raw.get("ade_weight", 1.0)),
             policy_data=str(raw.get("policy_data", "all")),
             same_as=raw.get("same_as"),
+            engine=str(raw.get("engine", "sb3_adr")),
+            engine_kwargs=dict(raw.get("engine_kwargs") or {}),
+            domains=tuple(raw.get("domains") or ()),
         )
     for algorithm in algorithms.values():
         if algorithm.same_as is not None and algorithm.same_as not in algorithms:
             raise ConfigError(f"{path}: {algorithm.name}.same_as names an unknown algorithm {algorithm.same_as!r}.")
+        if algorithm.engine not in ENGINES:
+            raise ConfigError(f"{path}: {algorithm.name}.engine is {algorithm.engine!r}; choose from {ENGINES}.")
+        if algorithm.engine == "d3rlpy" and "algorithm" not in algorithm.engine_kwargs:
+            raise ConfigError(f"{path}: {algorithm.name} (engine d3rlpy) needs engine_kwargs.algorithm (iql or cql).")
     return algorithms
 
 
@@ -371,7 +389,8 @@ class RunGroup:
         return {run.density.key for run in self.runs if run.density is not None}
 
 
-# Objectives learn_stacked cannot batch (it backpropagates through each seed's own estimator).
+# Objectives learn_stacked cannot batch (it backpropagates through each seed's own estimator); runs of another
+# engine than sb3_adr stay single too.
 UNSTACKABLE_OBJECTIVES = ("max_expert_density",)
 
 
@@ -386,7 +405,8 @@ def stack_seeds(runs: list[RunJob]) -> list[RunJob | RunGroup]:
     for run in runs:
         group_key = (run.task.source, run.task.name, run.algorithm.name)
         members = groups[group_key]
-        if run.algorithm.objective in UNSTACKABLE_OBJECTIVES or len(members) == 1:
+        unstackable = run.algorithm.engine != "sb3_adr" or run.algorithm.objective in UNSTACKABLE_OBJECTIVES
+        if unstackable or len(members) == 1:
             units.append(run)
         elif group_key not in placed:
             placed.add(group_key)
@@ -413,6 +433,8 @@ def settings_hash(task: Task, algorithm: Algorithm, seed: int, profile: Profile)
         "seed": seed,
         "budget": profile.budget(),
     }
+    if algorithm.engine != "sb3_adr":  # (kept out of ADR's settings so that their existing hashes stay valid)
+        settings["engine"] = [algorithm.engine, algorithm.engine_kwargs]
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -430,6 +452,8 @@ def make_plan(
     for task in tasks:
         for seed in seeds:
             for algorithm in algorithms:
+                if not algorithm.runs_on(task):
+                    continue
                 density_job = None
                 if algorithm.needs_density:
                     key = f"{profile.name}__{task.source}__{task.name}__ade{algorithm.ade_weight:g}__s{seed}"

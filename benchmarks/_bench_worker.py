@@ -297,6 +297,8 @@ def train_run(job: RunJob, max_evaluations: int | None = None) -> dict[str, Any]
     """
     log = _RunLog(job.out_dir, job.key)
     try:
+        if job.algorithm.engine == "d3rlpy":
+            return _train_oracle_run(job, log, max_evaluations)
         return _train_run(job, log, max_evaluations)
     finally:
         log.close()
@@ -331,7 +333,29 @@ def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[s
     finally:
         model.logger.close()
         env.close()
-    record = _record(job, model, state, reference, demonstrations)
+    record = _record(job, state, reference, _action_sample(_predictor(model), demonstrations, job))
+    log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
+    return record
+
+
+def _train_oracle_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[str, Any] | None:
+    """An oracle baseline (d3rlpy, true rewards) in its own virtual environment: same seeds, same record."""
+    from _bench_oracle import run_oracle
+
+    dataset, demonstrations, env = _resolve(job.task)
+    env.close()  # the oracle environment makes its own from the spec (its gymnasium is another version)
+    reference = _reference(job.task, dataset)
+    n_evaluations = job.profile.updates // job.profile.eval_every
+    seeds = [_episode_seeds(job.seed, i, job.profile.eval_episodes) for i in range(n_evaluations)]
+    expert_states, expert_actions = _expert_sample(demonstrations, job.task.n_demos)
+    result = run_oracle(job, dataset, demonstrations, env.spec, reference, seeds, expert_states, log, max_evaluations)
+    if result is None:
+        log.info("stopping after %d evaluations as asked; the checkpoint resumes the run", max_evaluations)
+        return None
+    state, policy_actions = result
+    state["settings_hash"] = job.settings_hash
+    sample = _save_action_sample(expert_actions, policy_actions, job)
+    record = {**_record(job, state, reference, sample), "engine": "d3rlpy", "d3rlpy_version": state.get("d3rlpy")}
     log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
     return record
 
@@ -403,28 +427,43 @@ def _train_group(group: RunGroup, logs: list[_RunLog]) -> list[dict[str, Any]]:
         env.close()
     records = []
     for run, model, state, log in zip(runs, models, states, logs):
-        record = {**_record(run, model, state, reference, demonstrations), "stacked_seeds": seeds}
+        sample = _action_sample(_predictor(model), demonstrations, run)
+        record = {**_record(run, state, reference, sample), "stacked_seeds": seeds}
         log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
         records.append(record)
     return records
 
 
-def _action_sample(model, demonstrations, n_demos: int, out_dir: str, key: str) -> dict[str, Any]:
-    """Policy and expert actions on (up to) 1000 expert states, saved for the Figure-2 analogue."""
+def _predictor(model):
+    """The policy's deterministic actions for a batch of observations."""
+    return lambda observations: model.predict(observations, deterministic=True)[0]
+
+
+def _expert_sample(demonstrations, n_demos: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Up to) 1000 states of D* and the expert's actions there: the same states for every algorithm of a task."""
     from sb3_adr.data import load_transitions
 
     expert = load_transitions(demonstrations, "demonstrations", top_k=n_demos)
-    rng = np.random.default_rng(0)  # the same states for every algorithm of a task
+    rng = np.random.default_rng(0)
     index = np.sort(rng.choice(len(expert), size=min(ACTION_SAMPLE_SIZE, len(expert)), replace=False))
-    policy_actions, _ = model.predict(expert.observations[index], deterministic=True)
-    path = Path(out_dir) / "actions" / f"{key}.npz"
+    return expert.observations[index], expert.actions[index]
+
+
+def _action_sample(predict, demonstrations, job: RunJob) -> dict[str, Any]:
+    """Policy and expert actions on the expert sample, saved for report.py's Figure-2 analogue."""
+    states, expert_actions = _expert_sample(demonstrations, job.task.n_demos)
+    return _save_action_sample(expert_actions, predict(states), job)
+
+
+def _save_action_sample(expert_actions: np.ndarray, policy_actions: np.ndarray, job: RunJob) -> dict[str, Any]:
+    path = Path(job.out_dir) / "actions" / f"{job.key}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, expert_actions=expert.actions[index], policy_actions=policy_actions)
-    mse = float(np.mean(np.sum((policy_actions - expert.actions[index]) ** 2, axis=-1)))
-    return {"actions_file": str(path.relative_to(out_dir)), "demo_action_mse": mse}
+    np.savez_compressed(path, expert_actions=expert_actions, policy_actions=policy_actions)
+    mse = float(np.mean(np.sum((policy_actions - expert_actions) ** 2, axis=-1)))
+    return {"actions_file": str(path.relative_to(job.out_dir)), "demo_action_mse": mse}
 
 
-def _record(job: RunJob, model, state: dict[str, Any], reference, demonstrations) -> dict[str, Any]:
+def _record(job: RunJob, state: dict[str, Any], reference, action_sample: dict[str, Any]) -> dict[str, Any]:
     """The runs.jsonl line of a finished run."""
     import sb3_adr
 
@@ -459,16 +498,14 @@ def _record(job: RunJob, model, state: dict[str, Any], reference, demonstrations
         "dataset": task.dataset,
         "demonstrations": task.demonstrations,
         "n_demos": task.n_demos,
-        "objective": algorithm.objective,
-        "ade_weight": algorithm.ade_weight,
-        "policy_data": algorithm.policy_data,
+        **_algorithm_settings(algorithm),
         "reference": list(reference),
         "budget": profile.budget(),
         "wall_s": state["wall_s"],
         "eval_wall_s": state["eval_wall_s"],
         "resumed": state["resumed"],
         **density_info,
-        **_action_sample(model, demonstrations, task.n_demos, job.out_dir, job.key),
+        **action_sample,
         "git_commit": git_commit(),
         "git_dirty": git_dirty(),
         "sb3_adr_version": sb3_adr.__version__,
@@ -482,3 +519,14 @@ def _record(job: RunJob, model, state: dict[str, Any], reference, demonstrations
         record["final_success_rate"] = float(np.mean(rates[-profile.final_window :]))
         record["max_success_rate"] = float(np.max(rates))
     return record
+
+
+def _algorithm_settings(algorithm) -> dict[str, Any]:
+    """What the algorithm was: ADR's settings, or an oracle's d3rlpy algorithm and hyper-parameters."""
+    if algorithm.engine == "sb3_adr":
+        return {
+            "objective": algorithm.objective,
+            "ade_weight": algorithm.ade_weight,
+            "policy_data": algorithm.policy_data,
+        }
+    return {"objective": None, "engine_kwargs": algorithm.engine_kwargs, "policy_data": "all"}

@@ -402,7 +402,7 @@ def findings(tasks: dict[str, dict[str, Records]]) -> list[str]:
     lines = [
         sentence
         for adr in ADR_ALGORITHMS
-        for baseline in ("bc_all", "bc_demos")
+        for baseline in ("bc_all", "bc_demos", "iql_oracle")
         if (sentence := _comparison(tasks, adr, baseline)) is not None
     ]
     gaps = [r["max_score"] - r["final_score"] for a in tasks.values() for runs in a.values() for r in runs]
@@ -477,8 +477,35 @@ def _group_section(
     return lines
 
 
+def _without_oracles(config: Config, tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:
+    """The imitation methods only: the oracles (true rewards) are context in the tables, not in the aggregates."""
+    return {
+        task: {name: runs for name, runs in algorithms.items() if _role(config, name) != "oracle"}
+        for task, algorithms in tasks.items()
+    }
+
+
+def _role(config: Config, name: str) -> str | None:
+    return config.algorithms[name].role if name in config.algorithms else None
+
+
+def _oracle_note(config: Config, records: Records) -> str:
+    ran = sorted({r["algorithm"] for r in records if _role(config, r["algorithm"]) == "oracle"})
+    if not ran:
+        return (
+            "- Oracle offline RL with the true rewards (IQL / CQL) is not in these runs (it needs `make oracle-venv`: "
+            "d3rlpy 2.8 pins gymnasium 1.0.0, so it runs in its own environment)."
+        )
+    names = ", ".join(f"`{name}`" for name in ran)
+    return (
+        f"- {names}: offline RL with the **true rewards** (d3rlpy 2.8 in its own environment, its reproduction "
+        "hyper-parameters, trained on D = D^ u D* with the profile's number of updates), which ADR never sees: "
+        "context, left out of the aggregates and the probabilities of improvement."
+    )
+
+
 def _aggregate_section(config: Config, tasks: dict, path: Path, options: argparse.Namespace) -> list[str]:
-    common, matrices = score_matrices(tasks)
+    common, matrices = score_matrices(_without_oracles(config, tasks))
     if not matrices:
         return []
     matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
@@ -489,7 +516,7 @@ def _aggregate_section(config: Config, tasks: dict, path: Path, options: argpars
     lines = [
         "### Aggregates over tasks",
         "",
-        f"Final scores on the {len(common)} task(s) every algorithm has ({', '.join(common)}); 95% CIs from "
+        f"Final scores on the {len(common)} task(s) every imitation algorithm has ({', '.join(common)}); 95% CIs from "
         f"{options.reps} stratified-bootstrap resamples ({engine_name}).",
         "",
         "| algorithm | IQM [95% CI] | mean [95% CI] | runs per task |",
@@ -542,8 +569,7 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         "ones): context, not a like-for-like comparison.",
         '- `bc_all (= adr_no_dwr)`: unweighted regression on D is BC on D, so the "without DWR" ablation and the '
         "BC-on-D baseline are one set of runs.",
-        "- Oracle offline RL with the true rewards (IQL / CQL) was not run: d3rlpy 2.8 pins gymnasium 1.0.0, which "
-        "this environment (gymnasium 1.4) cannot share.",
+        _oracle_note(config, records),
         "",
     ]
     out_dir = results_path.parent

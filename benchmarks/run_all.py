@@ -190,6 +190,18 @@ def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
     return Plan(runs=todo, density_jobs=density_jobs), len(plan.runs) - len(todo)
 
 
+def drop_unavailable_oracles(plan: Plan) -> tuple[Plan, dict[str, str]]:
+    """Leave out the oracle runs (d3rlpy) when the oracle environment is missing, saying why and how to fix it."""
+    from _bench_oracle import oracle_unavailable
+
+    oracles = sorted({run.algorithm.name for run in plan.runs if run.algorithm.engine == "d3rlpy"})
+    reason = oracle_unavailable() if oracles else None
+    if reason is None:
+        return plan, {}
+    runs = [run for run in plan.runs if run.algorithm.engine != "d3rlpy"]
+    return Plan(runs=runs, density_jobs=plan.density_jobs), dict.fromkeys(oracles, reason)
+
+
 # ------------------------------------------------------------------------------------------------ running
 def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[str, str]:
     """Run the plan with a progress bar over runs; append each record as it arrives; return the failures."""
@@ -260,6 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
         ready, missing = prepare_datasets(list({run.task.name: run.task for run in plan.runs}.values()))
         plan, skipped = restrict_plan(plan, ready), {**skipped, **missing}
+        plan, no_oracle = drop_unavailable_oracles(plan)
+        skipped.update(no_oracle)
     for name, reason in skipped.items():
         print(f"skipping {name}: {reason}")
     print(

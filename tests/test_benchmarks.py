@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -346,3 +347,120 @@ def test_adroit_task_records_the_success_rate(bench, tmp_path):
     assert run_all.main([*args, "--algorithms", "bc_all", "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     (record,) = _records(tmp_path / "out")
     assert len(record["success_rates"]) == 4 and 0.0 <= record["final_success_rate"] <= 1.0
+
+
+# ------------------------------------------------------------------------------------------------ oracle baselines
+def test_export_for_the_oracle_is_d_with_rewards_and_episode_ends(bench, tmp_path):
+    import minari
+    from _bench_oracle import export_transitions
+
+    dataset, demonstrations = minari.load_dataset("tiny/hopper/medium-v0"), minari.load_dataset("tiny/hopper/expert-v0")
+    rows = export_transitions(dataset, demonstrations, 2, tmp_path / "d.npz")
+    data = np.load(tmp_path / "d.npz")
+    demo_returns = sorted((float(np.sum(e.rewards)) for e in demonstrations.iterate_episodes()), reverse=True)[:2]
+    n_demo_rows = sum(
+        len(e.actions) for e in demonstrations.iterate_episodes() if float(np.sum(e.rewards)) in demo_returns
+    )
+    assert rows == len(data["actions"]) == dataset.total_steps + n_demo_rows
+    ends = data["terminals"] + data["timeouts"]
+    assert ends.sum() == dataset.total_episodes + 2 and ends.max() == 1.0  # one end per episode, never both
+    assert data["rewards"].sum() == pytest.approx(
+        sum(float(np.sum(e.rewards)) for e in dataset.iterate_episodes()) + sum(demo_returns), rel=1e-5
+    )
+    assert data["observations"].shape == (rows, 11)
+
+
+def test_oracle_runs_only_on_their_domains_never_stacked_and_keep_adr_hashes(bench):
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"]) + _bench_config.select_tasks(
+        config, "synthetic", ["door-synthetic"]
+    )
+    algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "iql_oracle", "cql_oracle"])
+    plan = _bench_config.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], "unused")
+    oracle_runs = [r for r in plan.runs if r.algorithm.engine == "d3rlpy"]
+    assert {r.task.name for r in oracle_runs} == {"hopper-medium"} and len(oracle_runs) == 4
+    assert all(r.density is None for r in oracle_runs)
+    assert all(isinstance(u, _bench_config.RunJob) for u in _bench_config.stack_seeds(oracle_runs))
+    assert len({r.settings_hash for r in oracle_runs if r.seed == 0}) == 2  # IQL and CQL differ
+    adr = next(r for r in plan.runs if r.algorithm.name == "adr_upper_bound" and r.seed == 0)
+    # The hash of an ADR run is what it was before the oracle existed (finished runs stay finished).
+    import hashlib
+
+    settings = {
+        "task": [adr.task.env_id, adr.task.dataset, adr.task.demonstrations, adr.task.n_demos, adr.task.reference],
+        "algorithm": ["upper_bound", 1.0, "all"],
+        "seed": 0,
+        "budget": config.profiles["smoke"].budget(),
+    }
+    assert adr.settings_hash == hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def test_oracle_runs_are_skipped_with_the_fix_when_their_environment_is_missing(bench, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SB3_ADR_ORACLE_PYTHON", str(tmp_path / "nowhere" / "python"))
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "iql_oracle", "bc_demos")) == 0
+    assert (
+        "skipping iql_oracle: " in capsys.readouterr().out
+        and "make oracle-venv"
+        in run_all.drop_unavailable_oracles(_smoke_plan(bench, ["iql_oracle"], [0], tmp_path))[1]["iql_oracle"]
+    )
+    assert [r["algorithm"] for r in _records(tmp_path)] == ["bc_demos"]
+
+
+def test_a_d3rlpy_algorithm_without_its_name_is_a_config_error(tmp_path):
+    (tmp_path / "algorithms.yaml").write_text("iql_oracle: {role: oracle, engine: d3rlpy, engine_kwargs: {}}\n")
+    with pytest.raises(_bench_config.ConfigError, match="engine_kwargs.algorithm"):
+        _bench_config._read_algorithms(tmp_path / "algorithms.yaml")
+
+
+needs_oracle_env = pytest.mark.skipif(
+    not Path(os.environ.get("SB3_ADR_ORACLE_PYTHON") or BENCH_DIR.parent / ".venv-oracle/bin/python").exists(),
+    reason="the oracle environment is missing: `make oracle-venv` (make test makes it)",
+)
+
+
+@needs_oracle_env
+def test_the_oracles_hyperparameters_are_valid_d3rlpy_settings():
+    import subprocess
+
+    from _bench_oracle import oracle_python
+
+    config = _bench_config.load_config()
+    for name in ("iql_oracle", "cql_oracle"):
+        kwargs = dict(config.algorithms[name].engine_kwargs)
+        algorithm = kwargs.pop("algorithm")
+        code = (
+            "import json, sys, oracle_d3rlpy; "
+            "print(type(oracle_d3rlpy.make_algo(sys.argv[1], json.loads(sys.argv[2]), 10)).__name__)"
+        )
+        command = [str(oracle_python()), "-c", code, algorithm, json.dumps(kwargs)]
+        out = subprocess.run(command, cwd=BENCH_DIR, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.strip() == algorithm.upper()
+
+
+@needs_oracle_env
+def test_iql_oracle_trains_resumes_and_records_like_every_algorithm(bench, first_run, tmp_path):
+    plan = _smoke_plan(bench, ["iql_oracle"], [0], tmp_path)
+    # A kill after two evaluations: the subprocess stops with its checkpoint written.
+    assert _bench_worker.train_run(plan.runs[0], max_evaluations=2) is None
+    state = json.loads((tmp_path / "checkpoints" / plan.runs[0].key / "state.json").read_text())
+    assert [e["update"] for e in state["evaluations"]] == [50, 100]
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "iql_oracle")) == 0
+    (record,) = _records(tmp_path)
+    assert record["algorithm"] == "iql_oracle" and record["engine"] == "d3rlpy" and record["resumed"] == 1
+    assert [u for u, _ in record["evaluations"]] == [50, 100, 150, 200]
+    assert record["evaluations"][:2] == [[e["update"], e["score"]] for e in state["evaluations"]]
+    assert record["final_score"] == pytest.approx(np.mean([s for _, s in record["evaluations"][-2:]]))
+    assert record["objective"] is None and record["engine_kwargs"]["algorithm"] == "iql"
+    assert (tmp_path / record["actions_file"]).exists() and np.isfinite(record["demo_action_mse"])
+    # The report shows it in the tables, as context, and keeps it out of the aggregates.
+    combined = tmp_path / "combined" / "runs.jsonl"
+    for folder in (first_run, tmp_path):  # the action samples the report's t-SNE reads
+        shutil.copytree(folder / "actions", combined.parent / "actions", dirs_exist_ok=True)
+    for r in [*_records(first_run), record]:
+        _bench_io.append_record(combined, r)
+    docs = tmp_path / "docs"
+    assert report.main(["--results", str(combined), "--out", str(docs), "--reps", "50", "--tsne-points", "90"]) == 0
+    text = (docs / "results.md").read_text()
+    assert "| iql_oracle |" in text.split("### Aggregates")[0] and "**true rewards**" in text
+    assert "| iql_oracle |" not in text.split("### Aggregates")[1].split("### Learning curves")[0]

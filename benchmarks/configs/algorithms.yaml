@@ -1,6 +1,7 @@
-# The algorithms of run_all.py: every one goes through the same data (D^ u D*, states normalised with D's
-# statistics) and the same deterministic MLP policy; only the objective (and for bc_demos the data) differs.
-# role: adr (the method, compared against every other algorithm by probability of improvement), baseline, ablation.
+# The algorithms of run_all.py: every imitation one goes through the same data (D^ u D*, states normalised with
+# D's statistics) and the same deterministic MLP policy; only the objective (and for bc_demos the data) differs.
+# role: adr (the method, compared against every other imitation algorithm by probability of improvement),
+# baseline, ablation, oracle (offline RL with the true rewards, at the end of this file: context only).
 # Density estimators are trained once per (task, seed, ade_weight) and shared by every algorithm that needs them.
 
 adr_upper_bound:
@@ -39,5 +40,41 @@ bc_demos:
   objective: unweighted
   policy_data: demonstrations
 
-# Oracle offline RL with the true rewards (IQL / CQL, e.g. through d3rlpy) is not run: d3rlpy 2.8 pins
-# gymnasium 1.0.0, which this project's environment cannot share (DESIGN.md section 6).
+# Oracle offline RL with the TRUE REWARDS, which ADR never sees (the paper's "IQL (oracle)" / "CQL (oracle)"):
+# context for the report, not what ADR is compared against. Trained on D = D^ u D* as the paper did (its
+# appendix, OOD analysis), through d3rlpy 2.8 in its own virtual environment (`make oracle-venv`: d3rlpy pins
+# gymnasium 1.0.0); run_all.py skips them, saying so, when that environment is missing. Hyper-parameters are
+# d3rlpy's reproduction settings for D4RL locomotion (not tuned here); the budget (updates, evaluations) is the
+# profile's, like every other algorithm's. Box observations only: the Gym-MuJoCo tasks.
+iql_oracle:
+  label: IQL (oracle, true rewards; d3rlpy)
+  role: oracle
+  engine: d3rlpy
+  domains: [gym_mujoco]
+  engine_kwargs:
+    algorithm: iql
+    actor_learning_rate: 3.0e-4
+    critic_learning_rate: 3.0e-4
+    batch_size: 256
+    expectile: 0.7
+    weight_temp: 3.0
+    max_weight: 100.0
+    return_based_reward_multiplier: 1000.0  # rewards scaled by 1000 / (max - min episode return), as d3rlpy does
+    cosine_actor_lr: true                    # actor learning rate cosine-annealed over the profile's updates
+cql_oracle:
+  # Not in the standard profile: 0.40 s per update on this project's 2-core machine (IQL: 0.036 s), i.e. over
+  # 2 hours per run at the standard budget. Select it with --algorithms cql_oracle where a GPU is at hand.
+  label: CQL (oracle, true rewards; d3rlpy)
+  role: oracle
+  engine: d3rlpy
+  domains: [gym_mujoco]
+  engine_kwargs:
+    algorithm: cql
+    actor_learning_rate: 1.0e-4
+    critic_learning_rate: 3.0e-4
+    temp_learning_rate: 1.0e-4
+    alpha_learning_rate: 0.0
+    conservative_weight: 5.0
+    n_action_samples: 10
+    batch_size: 256
+    hidden_units: [256, 256, 256]

@@ -55,7 +55,8 @@ profiles:
       seed) pairs of hopper + halfcheetah take ~12 core-hours: run it with --jobs 2 in the background; it resumes.
     source: local
     tasks: [gym_mujoco]
-    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos]
+    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
+                 iql_oracle]
     seeds: [0, 2, 4, 6]
     density_steps: 5000
     updates: 20000

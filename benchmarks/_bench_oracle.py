@@ -1,0 +1,160 @@
+"""Oracle baselines: offline RL with the true rewards (IQL / CQL through d3rlpy), for the report's context.
+
+ADR never sees rewards; these do, so they are labelled *oracle* and are not what ADR is compared against.
+d3rlpy 2.8 pins ``gymnasium==1.0.0``, so it lives in its own virtual environment (``make oracle-venv`` makes
+``.venv-oracle/``; ``SB3_ADR_ORACLE_PYTHON`` points at another python) and runs as a subprocess:
+this module writes D (with rewards and episode ends) and the run's spec, starts ``oracle_d3rlpy.py`` there, and
+turns its output into the same runs.jsonl record as every other algorithm's (same evaluation seeds, same
+reference scores, same final / max protocol). The subprocess checkpoints after every evaluation, so a killed
+oracle run resumes too (from its weights and optimiser; its random stream restarts, which the record notes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from _bench_config import RunJob
+from _bench_io import REPO_ROOT, atomic_write_text
+
+ORACLE_PYTHON_VARIABLE = "SB3_ADR_ORACLE_PYTHON"
+DEFAULT_ORACLE_PYTHON = REPO_ROOT / ".venv-oracle" / "bin" / "python"
+ORACLE_SCRIPT = Path(__file__).resolve().parent / "oracle_d3rlpy.py"
+
+
+def oracle_python() -> Path:
+    """The python of the oracle environment: ``$SB3_ADR_ORACLE_PYTHON``, else ``.venv-oracle/bin/python``."""
+    return Path(os.environ.get(ORACLE_PYTHON_VARIABLE) or DEFAULT_ORACLE_PYTHON)
+
+
+def oracle_unavailable() -> str | None:
+    """Why the oracle runs cannot start here (``None`` when they can)."""
+    python = oracle_python()
+    if python.exists():
+        return None
+    return (
+        f"the oracle environment's python {python} does not exist: run `make oracle-venv` (d3rlpy in its own "
+        f"virtual environment), or set {ORACLE_PYTHON_VARIABLE} to a python that has d3rlpy"
+    )
+
+
+def export_transitions(dataset, demonstrations, n_demos: int, path: Path) -> int:
+    """Write D = D^ u D* (the top ``n_demos`` episodes of ``demonstrations``) with rewards and episode ends.
+
+    The layout is d3rlpy's ``MDPDataset``: one row per transition (an episode's final observation, which has no
+    action, is dropped as in D4RL), ``terminals`` set on the last row of an episode that terminated and
+    ``timeouts`` on the last row of any other episode. Returns the number of rows.
+    """
+    from gymnasium import spaces
+
+    from sb3_adr.data import dataset_name, top_k_indices
+
+    parts: list[dict[str, np.ndarray]] = []
+    for role, source, top_k in [("dataset", dataset, None), ("demonstrations", demonstrations, n_demos)]:
+        if not isinstance(source.observation_space, spaces.Box):
+            raise ValueError(
+                f"`{role}` ({dataset_name(source)}) has {type(source.observation_space).__name__} observations: "
+                "the oracle baselines take Box observations only (the Gym-MuJoCo tasks)."
+            )
+        episodes = [_episode_rows(episode) for episode in source.iterate_episodes()]
+        if top_k is not None:
+            returns = np.array([rows["rewards"].sum() for rows in episodes])
+            episodes = [episodes[i] for i in top_k_indices(returns, top_k)]
+        parts += episodes
+    arrays = {key: np.concatenate([rows[key] for rows in parts]) for key in parts[0]}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return len(arrays["actions"])
+
+
+def _episode_rows(episode) -> dict[str, np.ndarray]:
+    n = len(episode.actions)
+    terminals = np.zeros(n, dtype=np.float32)
+    timeouts = np.zeros(n, dtype=np.float32)
+    if bool(episode.terminations[-1]):
+        terminals[-1] = 1.0
+    else:  # truncated, or cut where the dataset ends: either way not a true terminal
+        timeouts[-1] = 1.0
+    return {
+        "observations": np.asarray(episode.observations[:n], dtype=np.float32).reshape(n, -1),
+        "actions": np.asarray(episode.actions, dtype=np.float32).reshape(n, -1),
+        "rewards": np.asarray(episode.rewards, dtype=np.float32),
+        "terminals": terminals,
+        "timeouts": timeouts,
+    }
+
+
+def run_oracle(
+    job: RunJob,
+    dataset,
+    demonstrations,
+    env_spec,
+    reference: tuple[float, float],
+    episode_seeds: list[list[int]],
+    expert_states: np.ndarray,
+    log,
+    max_evaluations: int | None = None,
+) -> tuple[dict[str, Any], np.ndarray] | None:
+    """Train and evaluate ``job`` in the oracle environment; its state (evaluations, wall time) and the policy's
+    actions on ``expert_states``, or ``None`` when ``max_evaluations`` stopped it early (it resumes next time).
+    """
+    reason = oracle_unavailable()
+    if reason is not None:
+        raise RuntimeError(f"{job.algorithm.name} cannot run: {reason}.")
+    folder = Path(job.out_dir) / "checkpoints" / job.key
+    folder.mkdir(parents=True, exist_ok=True)
+    _check_settings(folder, job)
+    data_path = folder / "data.npz"
+    if not data_path.exists():
+        rows = export_transitions(dataset, demonstrations, job.task.n_demos, data_path)
+        log.info("wrote D with rewards (%d transitions) to %s", rows, data_path)
+    np.savez(folder / "expert_states.npz", observations=expert_states)
+    spec = {
+        "algorithm": job.algorithm.engine_kwargs["algorithm"],
+        "hyperparameters": {k: v for k, v in job.algorithm.engine_kwargs.items() if k != "algorithm"},
+        "data": str(data_path),
+        "expert_states": str(folder / "expert_states.npz"),
+        "env_id": env_spec.id,
+        "env_kwargs": dict(env_spec.kwargs),
+        "max_episode_steps": env_spec.max_episode_steps,
+        "reference": list(reference),
+        "updates": job.profile.updates,
+        "eval_every": job.profile.eval_every,
+        "episode_seeds": episode_seeds,
+        "seed": job.seed,
+        "run_dir": str(folder),
+        "stop_after": max_evaluations,
+        "threads": 1,
+    }
+    spec_path = folder / "spec.json"
+    atomic_write_text(spec_path, json.dumps(spec, indent=1))
+    log_path = log.folder / "oracle.log"
+    log.info("running %s %s --spec %s (output: %s)", oracle_python(), ORACLE_SCRIPT.name, spec_path, log_path)
+    with open(log_path, "a") as out:
+        process = subprocess.run(
+            [str(oracle_python()), str(ORACLE_SCRIPT), "--spec", str(spec_path)], stdout=out, stderr=subprocess.STDOUT
+        )
+    if process.returncode != 0:
+        tail = "".join(log_path.read_text(errors="replace").splitlines(keepends=True)[-15:])
+        raise RuntimeError(f"the oracle run exited with status {process.returncode}; last lines of {log_path}:\n{tail}")
+    state = json.loads((folder / "state.json").read_text())
+    if len(state["evaluations"]) < job.profile.updates // job.profile.eval_every:
+        return None
+    return state, np.load(folder / "actions.npz")["policy_actions"]
+
+
+def _check_settings(folder: Path, job: RunJob) -> None:
+    """Refuse a checkpoint folder written with other settings; mark a new one with this run's settings."""
+    marker = folder / "settings_hash"
+    if marker.exists() and marker.read_text().strip() != job.settings_hash:
+        raise RuntimeError(
+            f"{folder} was written with other settings ({marker.read_text().strip()} != {job.settings_hash}): "
+            "the profile or task changed since. Delete that folder to restart the run, or use another --out."
+        )
+    atomic_write_text(marker, job.settings_hash)
