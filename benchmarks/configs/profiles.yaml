@@ -69,7 +69,8 @@ profiles:
       (every 1e3 iterations of the public code: 1000 evaluations, all kept), seeds {0, 2, 4, 6}, every task.
     source: local
     tasks: [gym_mujoco, adroit, kitchen]
-    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos]
+    algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
+                 iql_oracle]
     seeds: [0, 2, 4, 6]
     density_steps: 100000
     updates: 500000
