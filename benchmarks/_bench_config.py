@@ -24,6 +24,8 @@ NON_SUITE_FILES = {"profiles.yaml", "algorithms.yaml", "published.yaml"}
 _OBJECTIVES_WITHOUT_DENSITY = {"unweighted"}
 # What trains an algorithm: sb3_adr's ADR, or d3rlpy in its own virtual environment (_bench_oracle.py).
 ENGINES = ("sb3_adr", "d3rlpy")
+# The task domains the d3rlpy engine can run (Box observations, envs of plain gymnasium[mujoco]).
+ORACLE_DOMAINS = ("gym_mujoco",)
 
 
 class ConfigError(ValueError):
@@ -278,6 +280,12 @@ def _read_algorithms(path: Path) -> dict[str, Algorithm]:
             raise ConfigError(f"{path}: {algorithm.name}.engine is {algorithm.engine!r}; choose from {ENGINES}.")
         if algorithm.engine == "d3rlpy" and "algorithm" not in algorithm.engine_kwargs:
             raise ConfigError(f"{path}: {algorithm.name} (engine d3rlpy) needs engine_kwargs.algorithm (iql or cql).")
+        oracle_domains_ok = bool(algorithm.domains) and set(algorithm.domains) <= set(ORACLE_DOMAINS)
+        if algorithm.engine == "d3rlpy" and not oracle_domains_ok:
+            raise ConfigError(
+                f"{path}: {algorithm.name} (engine d3rlpy) needs `domains` within {list(ORACLE_DOMAINS)}: its "
+                "environment has no gymnasium-robotics and its evaluation records no success rate."
+            )
     return algorithms
 
 

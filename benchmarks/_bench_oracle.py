@@ -5,8 +5,8 @@ d3rlpy 2.8 pins ``gymnasium==1.0.0``, so it lives in its own virtual environment
 ``.venv-oracle/``; ``SB3_ADR_ORACLE_PYTHON`` points at another python) and runs as a subprocess:
 this module writes D (with rewards and episode ends) and the run's spec, starts ``oracle_d3rlpy.py`` there, and
 turns its output into the same runs.jsonl record as every other algorithm's (same evaluation seeds, same
-reference scores, same final / max protocol). The subprocess checkpoints after every evaluation, so a killed
-oracle run resumes too (from its weights and optimiser; its random stream restarts, which the record notes).
+reference scores, same final / max protocol). The subprocess checkpoints after every evaluation (weights,
+optimisers, scalers and random streams), so a killed oracle run resumes with the numbers of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from _bench_io import REPO_ROOT, atomic_write_text
 ORACLE_PYTHON_VARIABLE = "SB3_ADR_ORACLE_PYTHON"
 DEFAULT_ORACLE_PYTHON = REPO_ROOT / ".venv-oracle" / "bin" / "python"
 ORACLE_SCRIPT = Path(__file__).resolve().parent / "oracle_d3rlpy.py"
+# Bump when export_transitions writes something different: a run folder's data.npz of another version is remade.
+EXPORT_VERSION = 1
 
 
 def oracle_python() -> Path:
@@ -61,16 +63,32 @@ def export_transitions(dataset, demonstrations, n_demos: int, path: Path) -> int
                 "the oracle baselines take Box observations only (the Gym-MuJoCo tasks)."
             )
         episodes = [_episode_rows(episode) for episode in source.iterate_episodes()]
-        if top_k is not None:
-            returns = np.array([rows["rewards"].sum() for rows in episodes])
+        if top_k is not None:  # returns summed in float64, as load_transitions ranks them
+            returns = np.array([np.sum(rows["rewards"], dtype=np.float64) for rows in episodes])
             episodes = [episodes[i] for i in top_k_indices(returns, top_k)]
         parts += episodes
     arrays = {key: np.concatenate([rows[key] for rows in parts]) for key in parts[0]}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **arrays, fingerprint=np.array(export_fingerprint(dataset, demonstrations, n_demos)))
     os.replace(tmp, path)
     return len(arrays["actions"])
+
+
+def export_fingerprint(dataset, demonstrations, n_demos: int) -> str:
+    """What an export was made from (ids, sizes, n_demos, EXPORT_VERSION): a remade dataset changes it."""
+    from sb3_adr.data import dataset_name
+
+    sources = [[dataset_name(d), int(d.total_steps), int(d.total_episodes)] for d in (dataset, demonstrations)]
+    return json.dumps({"export_version": EXPORT_VERSION, "sources": sources, "n_demos": n_demos})
+
+
+def _export_is_current(path: Path, dataset, demonstrations, n_demos: int) -> bool:
+    if not path.exists():
+        return False
+    with np.load(path) as data:
+        found = str(data["fingerprint"]) if "fingerprint" in data.files else None
+    return found == export_fingerprint(dataset, demonstrations, n_demos)
 
 
 def _episode_rows(episode) -> dict[str, np.ndarray]:
@@ -111,7 +129,7 @@ def run_oracle(
     folder.mkdir(parents=True, exist_ok=True)
     _check_settings(folder, job)
     data_path = folder / "data.npz"
-    if not data_path.exists():
+    if not _export_is_current(data_path, dataset, demonstrations, job.task.n_demos):
         rows = export_transitions(dataset, demonstrations, job.task.n_demos, data_path)
         log.info("wrote D with rewards (%d transitions) to %s", rows, data_path)
     np.savez(folder / "expert_states.npz", observations=expert_states)

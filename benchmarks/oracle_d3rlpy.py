@@ -14,8 +14,10 @@ get the policy's actions for the report's Figure-2 analogue), ``algorithm`` (``i
 ``eval_every``, ``episode_seeds`` (one list per evaluation), ``seed``, ``run_dir``, ``threads`` and ``stop_after``
 (stop after this many evaluations in this call, for tests of resumption; ``None``: run to the end).
 
-Outputs in ``run_dir``: ``state.json`` (the evaluations so far, wall time), ``model.d3`` (the checkpoint a killed
-run resumes from, written with state.json after every evaluation) and, at the end, ``actions.npz``.
+Outputs in ``run_dir``: after every evaluation a checkpoint ``step_<update>/`` (``model.d3``: weights, optimisers,
+lr schedule and fitted scalers; ``random_states.pkl``: numpy, torch and ``random`` streams) and ``state.json``
+(the evaluations so far, wall time, the checkpoint's name), so that a killed run resumes where it stopped and
+continues exactly as if it had not been interrupted; at the end, ``actions.npz``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
+import random
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -94,6 +99,52 @@ def evaluate(algo, env, seeds: list[int], reference: list[float]) -> dict[str, f
     return {"score": float(scores.mean()), "score_std": float(scores.std()), "return": float(np.mean(returns))}
 
 
+def _random_states() -> dict[str, Any]:
+    """Every random stream d3rlpy draws from (batches: numpy; sampled actions: torch), for an exact resume."""
+    import torch
+
+    return {"numpy": np.random.get_state(), "torch": torch.get_rng_state(), "random": random.getstate()}
+
+
+def _restore_random_states(states: dict[str, Any]) -> None:
+    import torch
+
+    np.random.set_state(states["numpy"])
+    torch.set_rng_state(states["torch"])
+    random.setstate(states["random"])
+
+
+def save_checkpoint(algo, state: dict[str, Any], run_dir: Path) -> None:
+    """Weights, optimiser, scalers and random streams in a new ``step_<update>/`` folder, then ``state.json`` naming
+    it (the commit point: a kill before it leaves the previous checkpoint in force), then the older folders go."""
+    update = state["evaluations"][-1]["update"]
+    folder = run_dir / f"step_{update:010d}"
+    folder.mkdir(exist_ok=True)
+    algo.save(str(folder / "model.d3"))
+    with open(folder / "random_states.pkl", "wb") as f:
+        pickle.dump(_random_states(), f)
+    _atomic_write_text(run_dir / "state.json", json.dumps({**state, "checkpoint": folder.name}))
+    for old in run_dir.glob("step_*"):
+        if old.name != folder.name:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(run_dir: Path):
+    """The algorithm and state of ``run_dir``'s last checkpoint, random streams restored; ``(None, None)`` if none."""
+    import d3rlpy
+
+    state_path = run_dir / "state.json"
+    if not state_path.exists():
+        return None, None
+    state = json.loads(state_path.read_text())
+    folder = run_dir / state["checkpoint"]
+    algo = d3rlpy.load_learnable(str(folder / "model.d3"), device="cpu:0")
+    algo.set_grad_step(state["evaluations"][-1]["update"])  # load_learnable starts the counter at 0
+    with open(folder / "random_states.pkl", "rb") as f:
+        _restore_random_states(pickle.load(f))
+    return algo, state
+
+
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """Train and evaluate to the end, resuming ``run_dir``'s checkpoint if there is one; return the state."""
     import d3rlpy
@@ -103,24 +154,21 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(int(spec.get("threads", 1)))
     run_dir = Path(spec["run_dir"])
     run_dir.mkdir(parents=True, exist_ok=True)
-    state_path, model_path = run_dir / "state.json", run_dir / "model.d3"
     dataset = load_dataset(spec["data"])
-    if state_path.exists() and model_path.exists():
-        state = json.loads(state_path.read_text())
-        algo = d3rlpy.load_learnable(str(model_path), device="cpu:0")
-        state["resumed"] += 1
-        # A resumed run continues from the checkpoint's weights and optimiser, with a new random stream.
-        d3rlpy.seed(int(spec["seed"]) + 1000 * state["resumed"])
-    else:
+    n_evaluations = int(spec["updates"]) // int(spec["eval_every"])
+    algo, state = load_checkpoint(run_dir)
+    if algo is None:
         d3rlpy.seed(int(spec["seed"]))
         algo = make_algo(spec["algorithm"], spec["hyperparameters"], int(spec["updates"]))
         state = {"evaluations": [], "wall_s": 0.0, "eval_wall_s": 0.0, "resumed": 0, "d3rlpy": d3rlpy.__version__}
+    elif len(state["evaluations"]) < n_evaluations:
+        state["resumed"] += 1
     env = gym.make(spec["env_id"], max_episode_steps=spec.get("max_episode_steps"), **spec.get("env_kwargs", {}))
     eval_every, stop_after = int(spec["eval_every"]), spec.get("stop_after")
     first = len(state["evaluations"])
-    for evaluation in range(first, int(spec["updates"]) // eval_every):
+    for evaluation in range(first, n_evaluations):
         if stop_after is not None and evaluation - first >= stop_after:
-            print(f"stopping after {stop_after} evaluations as asked; model.d3 resumes the run", flush=True)
+            print(f"stopping after {stop_after} evaluations as asked; the checkpoint resumes the run", flush=True)
             return state
         start = time.time()
         algo.fit(
@@ -137,10 +185,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         state["eval_wall_s"] += time.time() - eval_start
         state["wall_s"] += time.time() - start
         print(f"update {(evaluation + 1) * eval_every}: score {result['score']:.2f}", flush=True)
-        tmp_model = run_dir / f".model.{os.getpid()}.tmp"
-        algo.save(str(tmp_model))
-        os.replace(tmp_model, model_path)
-        _atomic_write_text(state_path, json.dumps(state))
+        save_checkpoint(algo, state, run_dir)
     env.close()
     expert_states = np.load(spec["expert_states"])["observations"].astype(np.float32)
     np.savez_compressed(run_dir / "actions.npz", policy_actions=algo.predict(expert_states))

@@ -397,21 +397,29 @@ def _comparison(tasks: dict[str, dict[str, Records]], adr: str, baseline: str) -
     return sentence + f"; it does **not** beat it on: {', '.join(details)}."
 
 
-def findings(tasks: dict[str, dict[str, Records]]) -> list[str]:
-    """Plain statements read off the numbers: where ADR beats BC and where it does not, and the protocol gap."""
+def findings(tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) -> list[str]:
+    """Plain statements read off the numbers: where ADR beats BC and where it does not, the protocol gap, and
+    where ADR stands against the ``oracles`` (offline RL with the true rewards: context, not a comparator)."""
+    imitation = {task: {a: r for a, r in algorithms.items() if a not in oracles} for task, algorithms in tasks.items()}
     lines = [
         sentence
         for adr in ADR_ALGORITHMS
-        for baseline in ("bc_all", "bc_demos", "iql_oracle")
-        if (sentence := _comparison(tasks, adr, baseline)) is not None
+        for baseline in ("bc_all", "bc_demos")
+        if (sentence := _comparison(imitation, adr, baseline)) is not None
     ]
-    gaps = [r["max_score"] - r["final_score"] for a in tasks.values() for runs in a.values() for r in runs]
+    lines += [
+        sentence.replace(f"`{oracle}`", f"`{oracle}` (oracle: true rewards)")
+        for adr in ADR_ALGORITHMS
+        for oracle in oracles
+        if (sentence := _comparison(tasks, adr, oracle)) is not None
+    ]
+    gaps = [r["max_score"] - r["final_score"] for a in imitation.values() for runs in a.values() for r in runs]
     if gaps:
         lines.append(
             f"- The max over training exceeds the final score by {np.mean(gaps):.1f} points on average "
-            f"(up to {np.max(gaps):.1f}) over all runs: the paper's protocol reports the optimistic number."
+            f"(up to {np.max(gaps):.1f}) over all imitation runs: the paper's protocol reports the optimistic number."
         )
-    seeds = {len(runs) for a in tasks.values() for runs in a.values()}
+    seeds = {len(runs) for a in imitation.values() for runs in a.values()}
     if max(seeds, default=0) < 3:
         lines.append("- Fewer than 3 seeds per cell: the confidence intervals are not informative; read trends only.")
     return lines
@@ -442,7 +450,7 @@ def _group_section(
         "",
         "### What the numbers say",
         "",
-        *findings(tasks),
+        *findings(tasks, [a for a in algorithm_order(config, _names(tasks)) if _role(config, a) == "oracle"]),
         "",
     ]
     lines += _aggregate_section(config, tasks, img_dir / f"aggregate_{stem}.png", options)
@@ -483,6 +491,10 @@ def _without_oracles(config: Config, tasks: dict[str, dict[str, Records]]) -> di
         task: {name: runs for name, runs in algorithms.items() if _role(config, name) != "oracle"}
         for task, algorithms in tasks.items()
     }
+
+
+def _names(tasks: dict[str, dict[str, Records]]) -> set[str]:
+    return {name for algorithms in tasks.values() for name in algorithms}
 
 
 def _role(config: Config, name: str) -> str | None:

@@ -350,24 +350,43 @@ def test_adroit_task_records_the_success_rate(bench, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ oracle baselines
-def test_export_for_the_oracle_is_d_with_rewards_and_episode_ends(bench, tmp_path):
+def test_export_for_the_oracle_is_adrs_d_with_rewards_and_episode_ends(bench, tmp_path):
     import minari
     from _bench_oracle import export_transitions
+
+    from sb3_adr.data import load_transitions
 
     dataset, demonstrations = minari.load_dataset("tiny/hopper/medium-v0"), minari.load_dataset("tiny/hopper/expert-v0")
     rows = export_transitions(dataset, demonstrations, 2, tmp_path / "d.npz")
     data = np.load(tmp_path / "d.npz")
-    demo_returns = sorted((float(np.sum(e.rewards)) for e in demonstrations.iterate_episodes()), reverse=True)[:2]
-    n_demo_rows = sum(
-        len(e.actions) for e in demonstrations.iterate_episodes() if float(np.sum(e.rewards)) in demo_returns
-    )
-    assert rows == len(data["actions"]) == dataset.total_steps + n_demo_rows
-    ends = data["terminals"] + data["timeouts"]
-    assert ends.sum() == dataset.total_episodes + 2 and ends.max() == 1.0  # one end per episode, never both
-    assert data["rewards"].sum() == pytest.approx(
-        sum(float(np.sum(e.rewards)) for e in dataset.iterate_episodes()) + sum(demo_returns), rel=1e-5
-    )
-    assert data["observations"].shape == (rows, 11)
+    adr_d = [load_transitions(dataset, "dataset"), load_transitions(demonstrations, "demonstrations", top_k=2)]
+    assert rows == sum(len(part) for part in adr_d)
+    np.testing.assert_array_equal(data["observations"], np.concatenate([p.observations for p in adr_d]))
+    np.testing.assert_array_equal(data["actions"], np.concatenate([p.actions for p in adr_d]))
+    # One end per episode, on its last row: a terminal where Minari says terminated, else a timeout.
+    episodes = list(dataset.iterate_episodes())
+    top = sorted(demonstrations.iterate_episodes(), key=lambda e: -float(np.sum(e.rewards, dtype=np.float64)))[:2]
+    top.sort(key=lambda e: e.id)
+    ends = np.cumsum([len(e.actions) for e in episodes + top]) - 1
+    np.testing.assert_array_equal(np.flatnonzero(data["terminals"] + data["timeouts"]), ends)
+    np.testing.assert_array_equal(data["terminals"][ends], [float(e.terminations[-1]) for e in episodes + top])
+    np.testing.assert_allclose(data["rewards"], np.concatenate([e.rewards for e in episodes + top]), rtol=1e-6)
+
+
+def test_oracle_export_is_remade_when_its_dataset_changes_and_other_settings_are_refused(bench, tmp_path):
+    import minari
+    from _bench_oracle import _check_settings, _export_is_current, export_transitions
+
+    dataset, demonstrations = minari.load_dataset("tiny/hopper/medium-v0"), minari.load_dataset("tiny/hopper/expert-v0")
+    export_transitions(dataset, demonstrations, 2, tmp_path / "d.npz")
+    assert _export_is_current(tmp_path / "d.npz", dataset, demonstrations, 2)
+    assert not _export_is_current(tmp_path / "d.npz", dataset, demonstrations, 1)
+    assert not _export_is_current(tmp_path / "d.npz", demonstrations, demonstrations, 2)
+    (job,) = _smoke_plan(bench, ["iql_oracle"], [0], tmp_path).runs
+    _check_settings(tmp_path, job)
+    other = _bench_config.RunJob(**{**job.__dict__, "settings_hash": "0" * 12})
+    with pytest.raises(RuntimeError, match="other settings"):
+        _check_settings(tmp_path, other)
 
 
 def test_oracle_runs_only_on_their_domains_never_stacked_and_keep_adr_hashes(bench):
@@ -406,9 +425,18 @@ def test_oracle_runs_are_skipped_with_the_fix_when_their_environment_is_missing(
     assert [r["algorithm"] for r in _records(tmp_path)] == ["bc_demos"]
 
 
-def test_a_d3rlpy_algorithm_without_its_name_is_a_config_error(tmp_path):
-    (tmp_path / "algorithms.yaml").write_text("iql_oracle: {role: oracle, engine: d3rlpy, engine_kwargs: {}}\n")
-    with pytest.raises(_bench_config.ConfigError, match="engine_kwargs.algorithm"):
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ("{engine: d3rlpy, domains: [gym_mujoco], engine_kwargs: {}}", "engine_kwargs.algorithm"),
+        ("{engine: d3rlpy, engine_kwargs: {algorithm: iql}}", "domains"),
+        ("{engine: d3rlpy, domains: [adroit], engine_kwargs: {algorithm: iql}}", "domains"),
+        ("{engine: torchrl}", "engine"),
+    ],
+)
+def test_a_malformed_oracle_entry_is_a_config_error_naming_the_setting(tmp_path, entry, message):
+    (tmp_path / "algorithms.yaml").write_text(f"iql_oracle: {entry}\n")
+    with pytest.raises(_bench_config.ConfigError, match=message):
         _bench_config._read_algorithms(tmp_path / "algorithms.yaml")
 
 
@@ -439,17 +467,22 @@ def test_the_oracles_hyperparameters_are_valid_d3rlpy_settings():
 
 
 @needs_oracle_env
-def test_iql_oracle_trains_resumes_and_records_like_every_algorithm(bench, first_run, tmp_path):
+def test_iql_oracle_trains_resumes_exactly_and_records_like_every_algorithm(bench, first_run, tmp_path):
     plan = _smoke_plan(bench, ["iql_oracle"], [0], tmp_path)
     # A kill after two evaluations: the subprocess stops with its checkpoint written.
     assert _bench_worker.train_run(plan.runs[0], max_evaluations=2) is None
     state = json.loads((tmp_path / "checkpoints" / plan.runs[0].key / "state.json").read_text())
-    assert [e["update"] for e in state["evaluations"]] == [50, 100]
+    assert [e["update"] for e in state["evaluations"]] == [50, 100] and state["checkpoint"] == "step_0000000100"
     assert run_all.main(_args(bench, tmp_path, "--algorithms", "iql_oracle")) == 0
     (record,) = _records(tmp_path)
     assert record["algorithm"] == "iql_oracle" and record["engine"] == "d3rlpy" and record["resumed"] == 1
     assert [u for u, _ in record["evaluations"]] == [50, 100, 150, 200]
     assert record["evaluations"][:2] == [[e["update"], e["score"]] for e in state["evaluations"]]
+    straight = tmp_path / "straight"
+    assert run_all.main(_args(bench, straight, "--algorithms", "iql_oracle")) == 0
+    (uninterrupted,) = _records(straight)
+    assert uninterrupted["resumed"] == 0
+    assert record["evaluations"] == uninterrupted["evaluations"]  # weights, optimiser and random streams restored
     assert record["final_score"] == pytest.approx(np.mean([s for _, s in record["evaluations"][-2:]]))
     assert record["objective"] is None and record["engine_kwargs"]["algorithm"] == "iql"
     assert (tmp_path / record["actions_file"]).exists() and np.isfinite(record["demo_action_mse"])
@@ -463,4 +496,5 @@ def test_iql_oracle_trains_resumes_and_records_like_every_algorithm(bench, first
     assert report.main(["--results", str(combined), "--out", str(docs), "--reps", "50", "--tsne-points", "90"]) == 0
     text = (docs / "results.md").read_text()
     assert "| iql_oracle |" in text.split("### Aggregates")[0] and "**true rewards**" in text
+    assert "`iql_oracle` (oracle: true rewards)" in text
     assert "| iql_oracle |" not in text.split("### Aggregates")[1].split("### Learning curves")[0]

@@ -74,7 +74,7 @@ cql_oracle:
     critic_learning_rate: 3.0e-4
     temp_learning_rate: 1.0e-4
     alpha_learning_rate: 0.0
-    conservative_weight: 5.0
+    conservative_weight: 5.0  # d3rlpy's default; its D4RL script takes 10.0 on the *-medium-v0 sets: no per-task tuning
     n_action_samples: 10
     batch_size: 256
     hidden_units: [256, 256, 256]
