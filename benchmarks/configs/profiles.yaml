@@ -52,7 +52,8 @@ profiles:
       exist), at 1/20 of the paper's density steps and 1/25 of its policy updates. Measured on this project's
       2-core machine (one core free): about 30 min of one core per (task, seed) on 1M-transition datasets (density
       estimators ~15 steps/s, W ~0.2 ms per sample, BC ~600 updates/s, max ADE ~50 updates/s), so the 24 (task,
-      seed) pairs of hopper + halfcheetah take ~12 core-hours: run it with --jobs 2 in the background; it resumes.
+      seed) pairs of hopper + halfcheetah take ~12 core-hours, plus ~15 min per pair for the IQL oracle (d3rlpy,
+      ~0.04 s per update; skipped without `make oracle-venv`): run it with --jobs 2 in the background; it resumes.
     source: local
     tasks: [gym_mujoco]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
