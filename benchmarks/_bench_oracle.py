@@ -62,7 +62,7 @@ def export_transitions(dataset, demonstrations, n_demos: int, path: Path) -> int
                 f"`{role}` ({dataset_name(source)}) has {type(source.observation_space).__name__} observations: "
                 "the oracle baselines take Box observations only (the Gym-MuJoCo tasks)."
             )
-        episodes = [_episode_rows(episode) for episode in source.iterate_episodes()]
+        episodes = [_episode_rows(episode, source.observation_space) for episode in source.iterate_episodes()]
         if top_k is not None:  # returns summed in float64, as load_transitions ranks them
             returns = np.array([np.sum(rows["rewards"], dtype=np.float64) for rows in episodes])
             episodes = [episodes[i] for i in top_k_indices(returns, top_k)]
@@ -91,8 +91,12 @@ def _export_is_current(path: Path, dataset, demonstrations, n_demos: int) -> boo
     return found == export_fingerprint(dataset, demonstrations, n_demos)
 
 
-def _episode_rows(episode) -> dict[str, np.ndarray]:
-    n = len(episode.actions)
+def _episode_rows(episode, observation_space) -> dict[str, np.ndarray]:
+    """One episode's rows, read as ``load_transitions`` reads them, plus d3rlpy's episode-end flags."""
+    from sb3_adr.data import _episode_arrays
+
+    observations, actions, rewards = _episode_arrays(episode, observation_space)
+    n = len(actions)
     terminals = np.zeros(n, dtype=np.float32)
     timeouts = np.zeros(n, dtype=np.float32)
     if bool(episode.terminations[-1]):
@@ -100,9 +104,9 @@ def _episode_rows(episode) -> dict[str, np.ndarray]:
     else:  # truncated, or cut where the dataset ends: either way not a true terminal
         timeouts[-1] = 1.0
     return {
-        "observations": np.asarray(episode.observations[:n], dtype=np.float32).reshape(n, -1),
-        "actions": np.asarray(episode.actions, dtype=np.float32).reshape(n, -1),
-        "rewards": np.asarray(episode.rewards, dtype=np.float32),
+        "observations": observations.astype(np.float32, copy=False),
+        "actions": actions,
+        "rewards": rewards.astype(np.float32),
         "terminals": terminals,
         "timeouts": timeouts,
     }

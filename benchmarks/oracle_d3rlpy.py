@@ -2,10 +2,11 @@
 
 d3rlpy 2.8 pins ``gymnasium==1.0.0``, which cannot share a virtual environment with this project's gymnasium and
 Minari, so this script runs under the oracle environment's python (``make oracle-venv`` makes ``.venv-oracle/``)
-and imports nothing from sb3_adr. ``_bench_oracle.py`` (the project's side) writes its inputs, starts it, and
-turns its output into a runs.jsonl record; the protocol is the same as every other algorithm's: ``eval_every``
-gradient updates, then ``len(episode_seeds[i])`` deterministic episodes reset with the given seeds, scored with
-the given (random, expert) reference returns.
+and imports nothing from sb3_adr (only ``_bench_io`` beside it, which is standard library only).
+``_bench_oracle.py`` (the project's side) writes its inputs, starts it, and turns its output into a runs.jsonl
+record; the protocol is the same as every other algorithm's: ``eval_every`` gradient updates, then
+``len(episode_seeds[i])`` deterministic episodes reset with the given seeds, scored with the given (random,
+expert) reference returns.
 
 Inputs (``--spec SPEC.json``): ``data`` (an ``.npz`` with observations, actions, rewards, terminals, timeouts: the
 transitions of D with each episode's last one flagged), ``expert_states`` (an ``.npz`` whose ``observations``
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pickle
 import random
 import shutil
@@ -34,15 +34,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _bench_io import atomic_write_text  # standard library only: shared with the project's side
 
 # Keys of `hyperparameters` that this script interprets; every other key goes to d3rlpy's IQLConfig / CQLConfig.
 SPECIAL_KEYS = ("hidden_units", "return_based_reward_multiplier", "cosine_actor_lr")
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def make_algo(algorithm: str, hyperparameters: dict[str, Any], updates: int):
@@ -123,7 +118,7 @@ def save_checkpoint(algo, state: dict[str, Any], run_dir: Path) -> None:
     algo.save(str(folder / "model.d3"))
     with open(folder / "random_states.pkl", "wb") as f:
         pickle.dump(_random_states(), f)
-    _atomic_write_text(run_dir / "state.json", json.dumps({**state, "checkpoint": folder.name}))
+    atomic_write_text(run_dir / "state.json", json.dumps({**state, "checkpoint": folder.name}))
     for old in run_dir.glob("step_*"):
         if old.name != folder.name:
             shutil.rmtree(old, ignore_errors=True)
