@@ -13,6 +13,8 @@ from __future__ import annotations
 
 # ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
 import argparse
+import hashlib
+import json
 import sys
 import time
 from collections import defaultdict
@@ -24,29 +26,47 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _bench_config import CONFIG_DIR, Config, load_config
+from _bench_config import CONFIG_DIR, Config, load_config, run_key
 from _bench_io import atomic_write_text, machine, read_records
 
 ADR_ALGORITHMS = ("adr_upper_bound", "adr_density_ratio")  # compared with every other algorithm
-ALIASES = {"bc_all": "adr_no_dwr"}  # unweighted regression on D = BC on D: one set of runs, two names
 MAX_LABEL = "max over training (paper's protocol)"
 Records = list[dict[str, Any]]
+GroupKey = tuple[str, str, str]  # (profile, source, budget as canonical JSON)
 
 
 # ------------------------------------------------------------------------------------------------ grouping
+def record_key(record: dict) -> str:
+    """A record's run key (``run_key``; rebuilt from its fields for records written without one)."""
+    if record.get("key"):
+        return record["key"]
+    return run_key(record["profile"], record.get("source", "?"), record["task"], record["algorithm"], record["seed"])
+
+
 def latest_records(records: Records) -> Records:
     """One record per run key (the last one written wins)."""
-    by_key: dict[str, dict] = {}
-    for record in records:
-        by_key[record.get("key") or f"{record['profile']}__{record['task']}__{record['algorithm']}"] = record
-    return list(by_key.values())
+    return list({record_key(record): record for record in records}.values())
 
 
-def group_records(records: Records) -> dict[tuple[str, str], dict[str, dict[str, Records]]]:
-    """``{(profile, source): {task: {algorithm: [records sorted by seed]}}}``."""
-    groups: dict[tuple[str, str], dict[str, dict[str, Records]]] = defaultdict(lambda: defaultdict(dict))
+def budget_id(budget: dict[str, Any]) -> str:
+    """A budget as canonical JSON (a record's, or ``Profile.budget()``: tuples and lists write the same)."""
+    return json.dumps(budget, sort_keys=True)
+
+
+def current_budget_id(config: Config, profile: str) -> str | None:
+    return budget_id(config.profiles[profile].budget()) if profile in config.profiles else None
+
+
+def group_records(records: Records) -> dict[GroupKey, dict[str, dict[str, Records]]]:
+    """``{(profile, source, budget): {task: {algorithm: [records sorted by seed]}}}``.
+
+    The budget is part of the key so that runs made before a profile's numbers were edited (run_all.py keeps
+    them, with a warning) are never averaged with the runs made after.
+    """
+    groups: dict[GroupKey, dict[str, dict[str, Records]]] = defaultdict(lambda: defaultdict(dict))
     for record in latest_records(records):
-        group = groups[(record["profile"], record.get("source", "?"))][record["task"]]
+        group = groups[(record["profile"], record.get("source", "?"), budget_id(record.get("budget", {})))]
+        group = group[record["task"]]
         group.setdefault(record["algorithm"], []).append(record)
     for tasks in groups.values():
         for algorithms in tasks.values():
@@ -60,17 +80,29 @@ def algorithm_order(config: Config, names: set[str] | list[str]) -> list[str]:
     return known + sorted(set(names) - set(known))
 
 
-def display_name(algorithm: str) -> str:
-    return f"{algorithm} (= {ALIASES[algorithm]})" if algorithm in ALIASES else algorithm
+def aliases(config: Config) -> dict[str, str]:
+    """``{algorithm that is run: the names it also stands for}`` (``same_as`` in algorithms.yaml)."""
+    names: dict[str, list[str]] = defaultdict(list)
+    for algorithm in config.algorithms.values():
+        if algorithm.same_as is not None:
+            names[algorithm.same_as].append(algorithm.name)
+    return {name: ", ".join(sorted(others)) for name, others in names.items()}
+
+
+def display_name(algorithm: str, config: Config) -> str:
+    """The name in tables: ``bc_all (= adr_no_dwr)`` for an algorithm that other names are run as."""
+    also = aliases(config).get(algorithm)
+    return f"{algorithm} (= {also})" if also else algorithm
 
 
 def mean_std(values: Sequence[float], digits: int = 1) -> str:
+    """Mean ± sample standard deviation (ddof=1) over seeds; the mean alone for one seed."""
     if len(values) == 0:
         return "-"
     values = np.asarray(values, dtype=float)
     if len(values) == 1:
         return f"{values[0]:.{digits}f}"
-    return f"{values.mean():.{digits}f} ± {values.std(ddof=0):.{digits}f}"
+    return f"{values.mean():.{digits}f} ± {values.std(ddof=1):.{digits}f}"
 
 
 def published(config: Config, task: str) -> tuple[float, float] | None:
@@ -102,7 +134,11 @@ def task_table(config: Config, source: str, task: str, algorithms: dict[str, Rec
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name in algorithm_order(config, set(algorithms)):
         runs = algorithms[name]
-        row = [display_name(name), mean_std([r["final_score"] for r in runs]), mean_std([r["max_score"] for r in runs])]
+        row = [
+            display_name(name, config),
+            mean_std([r["final_score"] for r in runs]),
+            mean_std([r["max_score"] for r in runs]),
+        ]
         if has_success:
             row.append(mean_std([r["final_success_rate"] for r in runs if "final_success_rate" in r], 2))
         row.append(mean_std([r["demo_action_mse"] for r in runs if "demo_action_mse" in r], 3))
@@ -114,12 +150,22 @@ def task_table(config: Config, source: str, task: str, algorithms: dict[str, Rec
 
 
 def overview_table(config: Config, tasks: dict[str, dict[str, Records]], key: str = "final_score") -> list[str]:
-    """Tasks x algorithms, mean ± std over seeds of ``key``; the paper's ADR number in the last column."""
+    """Tasks x algorithms, mean ± std over seeds of ``key``; the paper's ADR number in the last column.
+
+    A cell with fewer seeds than the table's fullest cell says how many it has (``(n=1)``).
+    """
     names = algorithm_order(config, {a for algorithms in tasks.values() for a in algorithms})
-    header = ["task", *[display_name(n) for n in names], "paper ADR (published, D4RL, max)"]
+    most = max(len(runs) for algorithms in tasks.values() for runs in algorithms.values())
+    header = ["task", *[display_name(n, config) for n in names], "paper ADR (published, D4RL, max)"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+    def cell(runs: Records | None) -> str:
+        if not runs:
+            return "-"
+        return mean_std([r[key] for r in runs]) + (f" (n={len(runs)})" if len(runs) < most else "")
+
     for task, algorithms in tasks.items():
-        cells = [mean_std([r[key] for r in algorithms[n]]) if n in algorithms else "-" for n in names]
+        cells = [cell(algorithms.get(n)) for n in names]
         paper = published(config, task)
         lines.append("| " + " | ".join([task, *cells, f"{paper[0]:.1f}" if paper else "-"]) + " |")
     return lines
@@ -128,7 +174,12 @@ def overview_table(config: Config, tasks: dict[str, dict[str, Records]], key: st
 def summary_markdown(records: Records, profile: str, source: str, config: Config | None = None) -> str:
     """The small table ``run_all.py`` prints and saves as ``<out>/summary.md``."""
     config = config or load_config()
-    tasks = group_records(records).get((profile, source))
+    groups = group_records(records)
+    keys = [k for k in groups if k[:2] == (profile, source)]
+    current = current_budget_id(config, profile)
+    if current is not None:
+        keys = [k for k in keys if k[2] == current]  # runs of an earlier budget are not this profile's any more
+    tasks = groups[keys[-1]] if keys else None
     if not tasks:
         return f"No finished runs for profile {profile!r}, source {source!r} yet."
     window = _final_window(next(iter(next(iter(tasks.values())).values())))
@@ -145,7 +196,7 @@ def summary_markdown(records: Records, profile: str, source: str, config: Config
         for name in algorithm_order(config, set(algorithms)):
             runs = algorithms[name]
             final, best = mean_std([r["final_score"] for r in runs]), mean_std([r["max_score"] for r in runs])
-            lines.append(f"| {task} | {display_name(name)} | {final} | {best} | {len(runs)} |")
+            lines.append(f"| {task} | {display_name(name, config)} | {final} | {best} | {len(runs)} |")
         paper = published(config, task)
         if paper is not None:
             lines.append(f"| {task} | paper ADR (published) | - | {paper[0]:.1f} ± {paper[1]:.1f} | - |")
@@ -154,18 +205,41 @@ def summary_markdown(records: Records, profile: str, source: str, config: Config
 
 
 # ------------------------------------------------------------------------------------------------ aggregates
-def score_matrices(tasks: dict[str, dict[str, Records]]) -> tuple[list[str], dict[str, np.ndarray]]:
-    """``(n_seeds, n_tasks)`` final scores per algorithm, on the tasks every algorithm has and its complete seeds."""
+def shared_seeds(tasks: dict[str, dict[str, Records]], task_names: Sequence[str]) -> list[int]:
+    """The seeds that every algorithm has a run of on every one of ``task_names``."""
+    seed_sets = [{r["seed"] for r in runs} for t in task_names for runs in tasks[t].values()]
+    return sorted(set.intersection(*seed_sets)) if seed_sets else []
+
+
+def aggregate_slices(tasks: dict[str, dict[str, Records]]) -> list[tuple[list[str], list[int]]]:
+    """The (tasks, seeds) blocks the aggregates are computed on: complete for every algorithm, like for like.
+
+    First the tasks that every algorithm has, on the seeds they all share there; then, when some of those tasks
+    have more shared seeds than that, those tasks on their full shared seed set (fewer tasks, more runs each: the
+    only block with informative confidence intervals while the seeds are still being run). Blocks without a
+    shared seed are left out.
+    """
     names = {a for algorithms in tasks.values() for a in algorithms}
     common = [t for t, algorithms in tasks.items() if names <= set(algorithms)]
+    slices = [(common, shared_seeds(tasks, common))] if common else []
+    per_task = {t: shared_seeds(tasks, [t]) for t in common}
+    fullest = max(per_task.values(), key=len, default=[])
+    deep = [t for t in common if set(fullest) <= set(per_task[t])]
+    if slices and len(fullest) > len(slices[0][1]):
+        slices.append((deep, fullest))
+    return [(task_names, seeds) for task_names, seeds in slices if seeds]
+
+
+def score_matrices(
+    tasks: dict[str, dict[str, Records]], task_names: Sequence[str], seeds: Sequence[int]
+) -> dict[str, np.ndarray]:
+    """``(n_seeds, n_tasks)`` final scores per algorithm on the given block (see :func:`aggregate_slices`)."""
+    names = {a for t in task_names for a in tasks[t]}
     matrices = {}
     for name in names:
-        seed_sets = [{r["seed"] for r in tasks[t][name]} for t in common]
-        seeds = sorted(set.intersection(*seed_sets)) if seed_sets else []
-        if seeds:
-            by_seed = [{r["seed"]: r["final_score"] for r in tasks[t][name]} for t in common]
-            matrices[name] = np.array([[scores[s] for scores in by_seed] for s in seeds], dtype=float)
-    return common, matrices
+        by_seed = [{r["seed"]: r["final_score"] for r in tasks[t][name]} for t in task_names]
+        matrices[name] = np.array([[scores[s] for scores in by_seed] for s in seeds], dtype=float)
+    return matrices
 
 
 def _stratified_bootstrap(
@@ -200,7 +274,14 @@ def interval_engine() -> tuple[str, Callable[[dict, Callable, int], tuple[dict, 
         from rliable import library
 
         def engine(score_dict: dict, func: Callable, reps: int) -> tuple[dict, dict]:
-            return library.get_interval_estimates(score_dict, func, reps=reps)
+            # rliable 1.2 draws its resamples from the global np.random (its random_state argument reaches only
+            # arch, which its bootstraps bypass): seed it, so that a regenerated report prints the same intervals.
+            state = np.random.get_state()
+            np.random.seed(0)
+            try:
+                return library.get_interval_estimates(score_dict, func, reps=reps)
+            finally:
+                np.random.set_state(state)
 
         engine({"probe": np.ones((2, 2))}, lambda x: np.array([x.mean()]), 5)
         return "rliable.library.get_interval_estimates", engine
@@ -254,7 +335,7 @@ def _plt():
 
 
 def plot_curves(config: Config, source: str, tasks: dict[str, dict[str, Records]], path: Path) -> None:
-    """Normalised score against policy updates per task: mean over seeds, band = ± std over seeds."""
+    """Normalised score against policy updates per task: mean over seeds, band = ± sample std over seeds."""
     plt = _plt()
     n = len(tasks)
     cols = min(3, n)
@@ -266,9 +347,10 @@ def plot_curves(config: Config, source: str, tasks: dict[str, dict[str, Records]
             length = min(len(c) for c in curves)
             updates = curves[0][:length, 0]
             scores = np.stack([c[:length, 1] for c in curves])
-            mean, std = scores.mean(0), scores.std(0)
-            (line,) = ax.plot(updates, mean, label=display_name(name), lw=1.4)
+            mean = scores.mean(0)
+            (line,) = ax.plot(updates, mean, label=display_name(name, config), lw=1.4)
             if len(curves) > 1:
+                std = scores.std(0, ddof=1)
                 ax.fill_between(updates, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         paper = published(config, task)
         if paper is not None:
@@ -285,8 +367,12 @@ def plot_curves(config: Config, source: str, tasks: dict[str, dict[str, Records]
     plt.close(fig)
 
 
-def plot_aggregates(aggregated: dict, improved: list, path: Path) -> None:
-    """IQM and mean with their 95% CIs per algorithm, and the probabilities of improvement of ADR."""
+def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path) -> None:
+    """IQM and mean with their 95% CIs per algorithm, and the probabilities of improvement of ADR.
+
+    With one run per task the intervals have no width (the bootstrap resamples runs within tasks): the points
+    are drawn alone.
+    """
     plt = _plt()
     names = list(aggregated)
     fig, axes = plt.subplots(1, 3, figsize=(15, 0.45 * max(len(names), len(improved)) + 1.8))
@@ -299,7 +385,7 @@ def plot_aggregates(aggregated: dict, improved: list, path: Path) -> None:
             fmt="o",
             capsize=3,
         )
-        ax.set_yticks(range(len(names)), [display_name(n) for n in names], fontsize=8)
+        ax.set_yticks(range(len(names)), [display_name(n, config) for n in names], fontsize=8)
         ax.set_xlabel(f"{metric.upper() if metric == 'iqm' else 'mean'} final normalised score (95% CI)")
         ax.grid(alpha=0.3)
     ax = axes[2]
@@ -307,7 +393,7 @@ def plot_aggregates(aggregated: dict, improved: list, path: Path) -> None:
         values = np.array([v for _, _, v in improved])
         errors = [values[:, 0] - values[:, 1], values[:, 2] - values[:, 0]]
         ax.errorbar(values[:, 0], range(len(improved)), xerr=errors, fmt="o", capsize=3, color="tab:green")
-        ax.set_yticks(range(len(improved)), [f"P({x} > {y})" for x, y, _ in improved], fontsize=7)
+        ax.set_yticks(range(len(improved)), [f"P({x} > {display_name(y, config)})" for x, y, _ in improved], fontsize=7)
         ax.axvline(0.5, color="grey", ls=":")
         ax.set_xlim(0, 1)
     ax.set_xlabel("probability of improvement (95% CI)")
@@ -317,29 +403,35 @@ def plot_aggregates(aggregated: dict, improved: list, path: Path) -> None:
     plt.close(fig)
 
 
-def _tsne_groups(out_dir: Path, algorithms: dict[str, Records], n_points: int) -> dict[str, np.ndarray] | None:
+def _tsne_groups(
+    config: Config, out_dir: Path, algorithms: dict[str, Records], n_points: int
+) -> dict[str, np.ndarray] | None:
     """Expert actions and the actions of ADR (and BC on D) on the same expert states, for one seed."""
     adr = next((a for a in ADR_ALGORITHMS if a in algorithms), None)
     if adr is None or "actions_file" not in algorithms[adr][0]:
         return None
     record = algorithms[adr][0]
     data = np.load(out_dir / record["actions_file"])
-    groups = {"expert (D*)": data["expert_actions"], display_name(adr): data["policy_actions"]}
+    groups = {"expert (D*)": data["expert_actions"], display_name(adr, config): data["policy_actions"]}
     bc = next((r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"] and "actions_file" in r), None)
     if bc is not None:
-        groups[display_name("bc_all")] = np.load(out_dir / bc["actions_file"])["policy_actions"]
+        groups[display_name("bc_all", config)] = np.load(out_dir / bc["actions_file"])["policy_actions"]
     per_group = max(2, min(len(data["expert_actions"]), n_points // len(groups)))
     rng = np.random.default_rng(0)
     index = rng.choice(len(data["expert_actions"]), size=per_group, replace=False)
     return {name: actions[index] for name, actions in groups.items()}
 
 
-def plot_action_tsne(out_dir: Path, tasks: dict[str, dict[str, Records]], path: Path, n_points: int) -> bool:
+def plot_action_tsne(
+    config: Config, out_dir: Path, tasks: dict[str, dict[str, Records]], path: Path, n_points: int
+) -> bool:
     """The paper's Figure 2 analogue: t-SNE of actions on the expert states, with a KDE of each group."""
     from scipy.stats import gaussian_kde
     from sklearn.manifold import TSNE
 
-    panels = [(task, g) for task, algorithms in tasks.items() if (g := _tsne_groups(out_dir, algorithms, n_points))]
+    panels = [
+        (task, g) for task, algorithms in tasks.items() if (g := _tsne_groups(config, out_dir, algorithms, n_points))
+    ]
     panels = panels[:4]
     if not panels:
         return False
@@ -377,27 +469,47 @@ def _kde_contour(ax, points: np.ndarray, color, gaussian_kde) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ markdown
-def _mean_final(runs: Records) -> float:
-    return float(np.mean([r["final_score"] for r in runs]))
+def _mean_final(runs: Records, seeds: set[int]) -> float:
+    return float(np.mean([r["final_score"] for r in runs if r["seed"] in seeds]))
 
 
-def _comparison(tasks: dict[str, dict[str, Records]], adr: str, baseline: str) -> str | None:
-    """One sentence: on how many tasks ``adr``'s mean final score beats ``baseline``'s, and where it does not."""
-    both = [t for t, algorithms in tasks.items() if adr in algorithms and baseline in algorithms]
-    if not both:
+def _comparison(config: Config, tasks: dict[str, dict[str, Records]], adr: str, baseline: str) -> str | None:
+    """One sentence: on how many tasks ``adr``'s mean final score beats ``baseline``'s, and where it does not.
+
+    Each task is compared on the seeds both have (like for like: a 4-seed mean is not set against one seed), so
+    a detail's numbers can differ from the tables' when one of the two has more seeds; it then names the seeds.
+    """
+    compared = {}
+    for task, algorithms in tasks.items():
+        if adr in algorithms and baseline in algorithms:
+            seeds = {r["seed"] for r in algorithms[adr]} & {r["seed"] for r in algorithms[baseline]}
+            if seeds:
+                compared[task] = seeds
+    if not compared:
         return None
-    worse = [t for t in both if _mean_final(tasks[t][adr]) <= _mean_final(tasks[t][baseline])]
+
+    def scores(task: str) -> tuple[float, float]:
+        seeds = compared[task]
+        return _mean_final(tasks[task][adr], seeds), _mean_final(tasks[task][baseline], seeds)
+
+    def detail(task: str) -> str:
+        ours, theirs = scores(task)
+        seeds = compared[task]
+        partial = len(seeds) < max(len(tasks[task][adr]), len(tasks[task][baseline]))
+        on_seeds = f", seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, sorted(seeds)))}" if partial else ""
+        return f"{task} ({ours:.1f} vs {theirs:.1f}{on_seeds})"
+
+    worse = [t for t in compared if scores(t)[0] <= scores(t)[1]]
     sentence = (
-        f"- `{adr}` has a higher mean final score than `{display_name(baseline)}` on "
-        f"{len(both) - len(worse)} of {len(both)} tasks"
+        f"- `{adr}` has a higher mean final score than `{display_name(baseline, config)}` on "
+        f"{len(compared) - len(worse)} of {len(compared)} tasks (each on the seeds both have)"
     )
     if not worse:
         return sentence + "."
-    details = [f"{t} ({_mean_final(tasks[t][adr]):.1f} vs {_mean_final(tasks[t][baseline]):.1f})" for t in worse]
-    return sentence + f"; it does **not** beat it on: {', '.join(details)}."
+    return sentence + f"; it does **not** beat it on: {', '.join(detail(t) for t in worse)}."
 
 
-def findings(tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) -> list[str]:
+def findings(config: Config, tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) -> list[str]:
     """Plain statements read off the numbers: where ADR beats BC and where it does not, the protocol gap, and
     where ADR stands against the ``oracles`` (offline RL with the true rewards: context, not a comparator)."""
     imitation = {task: {a: r for a, r in algorithms.items() if a not in oracles} for task, algorithms in tasks.items()}
@@ -405,13 +517,13 @@ def findings(tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) 
         sentence
         for adr in ADR_ALGORITHMS
         for baseline in ("bc_all", "bc_demos")
-        if (sentence := _comparison(imitation, adr, baseline)) is not None
+        if (sentence := _comparison(config, imitation, adr, baseline)) is not None
     ]
     lines += [
         sentence.replace(f"`{oracle}`", f"`{oracle}` (oracle: true rewards)")
         for adr in ADR_ALGORITHMS
         for oracle in oracles
-        if (sentence := _comparison(tasks, adr, oracle)) is not None
+        if (sentence := _comparison(config, tasks, adr, oracle)) is not None
     ]
     gaps = [r["max_score"] - r["final_score"] for a in imitation.values() for runs in a.values() for r in runs]
     if gaps:
@@ -419,21 +531,29 @@ def findings(tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) 
             f"- The max over training exceeds the final score by {np.mean(gaps):.1f} points on average "
             f"(up to {np.max(gaps):.1f}) over all imitation runs: the paper's protocol reports the optimistic number."
         )
-    seeds = {len(runs) for a in imitation.values() for runs in a.values()}
-    if max(seeds, default=0) < 3:
-        lines.append("- Fewer than 3 seeds per cell: the confidence intervals are not informative; read trends only.")
+    cells = [len(runs) for a in tasks.values() for runs in a.values()]
+    few = sum(n < 3 for n in cells)
+    if few:
+        lines.append(
+            f"- {few} of {len(cells)} (task, algorithm) cells have fewer than 3 seeds: read those as trends, not as "
+            "evidence."
+        )
     return lines
 
 
 def _group_section(
-    config: Config, key: tuple[str, str], tasks: dict, out_dir: Path, img_dir: Path, options: argparse.Namespace
+    config: Config, key: GroupKey, tasks: dict, out_dir: Path, img_dir: Path, options: argparse.Namespace
 ) -> list[str]:
-    profile, source = key
-    stem = f"{profile}_{source}"
-    first = next(iter(next(iter(tasks.values())).values()))[0]
-    budget = first.get("budget", {})
-    lines = [f"## Profile `{profile}`, source `{source}`", ""]
-    if profile in config.profiles:
+    profile, source, budget_json = key
+    budget = json.loads(budget_json)
+    known = profile in config.profiles
+    current = budget_json == current_budget_id(config, profile)
+    stem = f"{profile}_{source}" + ("" if current else "_" + hashlib.sha1(budget_json.encode()).hexdigest()[:8])
+    title = f"## Profile `{profile}`, source `{source}`"
+    if known and not current:
+        title += " (records of an earlier budget, not the profile's current one)"
+    lines = [title, ""]
+    if current:
         lines += [config.profiles[profile].description, ""]
     lines += [
         f"Budget: {budget.get('density_steps')} steps per density estimator, {budget.get('updates')} policy updates "
@@ -450,13 +570,13 @@ def _group_section(
         "",
         "### What the numbers say",
         "",
-        *findings(tasks, [a for a in algorithm_order(config, _names(tasks)) if _role(config, a) == "oracle"]),
+        *findings(config, tasks, [a for a in algorithm_order(config, _names(tasks)) if _is_oracle(config, a)]),
         "",
     ]
-    lines += _aggregate_section(config, tasks, img_dir / f"aggregate_{stem}.png", options)
+    lines += _aggregate_section(config, tasks, img_dir, stem, options)
     plot_curves(config, source, tasks, img_dir / f"curves_{stem}.png")
     lines += ["### Learning curves", "", f"![learning curves](img/curves_{stem}.png)", ""]
-    if plot_action_tsne(out_dir, tasks, img_dir / f"actions_tsne_{stem}.png", options.tsne_points):
+    if plot_action_tsne(config, out_dir, tasks, img_dir / f"actions_tsne_{stem}.png", options.tsne_points):
         lines += [
             "### Actions on the expert states (the paper's Figure 2 analogue)",
             "",
@@ -488,7 +608,7 @@ def _group_section(
 def _without_oracles(config: Config, tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:
     """The imitation methods only: the oracles (true rewards) are context in the tables, not in the aggregates."""
     return {
-        task: {name: runs for name, runs in algorithms.items() if _role(config, name) != "oracle"}
+        task: {name: runs for name, runs in algorithms.items() if not _is_oracle(config, name)}
         for task, algorithms in tasks.items()
     }
 
@@ -497,12 +617,15 @@ def _names(tasks: dict[str, dict[str, Records]]) -> set[str]:
     return {name for algorithms in tasks.values() for name in algorithms}
 
 
-def _role(config: Config, name: str) -> str | None:
-    return config.algorithms[name].role if name in config.algorithms else None
+def _is_oracle(config: Config, name: str) -> bool:
+    """Trained with the true rewards: role ``oracle`` in the config, or (records of another config) an
+    ``_oracle`` name."""
+    role = config.algorithms[name].role if name in config.algorithms else None
+    return role == "oracle" or name.endswith("_oracle")
 
 
 def _oracle_note(config: Config, records: Records) -> str:
-    ran = sorted({r["algorithm"] for r in records if _role(config, r["algorithm"]) == "oracle"})
+    ran = sorted({r["algorithm"] for r in records if _is_oracle(config, r["algorithm"])})
     if not ran:
         return (
             "- Oracle offline RL with the true rewards (IQL / CQL) is not in these runs (it needs `make oracle-venv`: "
@@ -516,20 +639,51 @@ def _oracle_note(config: Config, records: Records) -> str:
     )
 
 
-def _aggregate_section(config: Config, tasks: dict, path: Path, options: argparse.Namespace) -> list[str]:
-    common, matrices = score_matrices(_without_oracles(config, tasks))
-    if not matrices:
+def _aggregate_section(config: Config, tasks: dict, img_dir: Path, stem: str, options: argparse.Namespace) -> list[str]:
+    """The aggregate tables and figure of each block of :func:`aggregate_slices` (oracles left out)."""
+    imitation = _without_oracles(config, tasks)
+    slices = aggregate_slices(imitation)
+    if not slices:
         return []
-    matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
     engine_name, engine = interval_engine()
-    aggregated = aggregates(matrices, options.reps, engine)
-    improved = improvements(matrices, options.reps, engine)
-    plot_aggregates(aggregated, improved, path)
     lines = [
         "### Aggregates over tasks",
         "",
-        f"Final scores on the {len(common)} task(s) every imitation algorithm has ({', '.join(common)}); 95% CIs from "
-        f"{options.reps} stratified-bootstrap resamples ({engine_name}).",
+        f"Final scores; 95% CIs from {options.reps} stratified-bootstrap resamples ({engine_name}), which resample "
+        "the runs within each task: with one run per task there is no interval (`n/a`). Every algorithm is "
+        "aggregated on the same tasks and seeds.",
+        "",
+    ]
+    for index, (task_names, seeds) in enumerate(slices):
+        path = img_dir / f"aggregate_{stem}{'' if index == 0 else '_seeds'}.png"
+        lines += _aggregate_block(config, imitation, task_names, seeds, engine, path, options.reps)
+    return lines
+
+
+def _aggregate_block(
+    config: Config,
+    tasks: dict,
+    task_names: list[str],
+    seeds: list[int],
+    engine: Callable,
+    path: Path,
+    reps: int,
+) -> list[str]:
+    matrices = score_matrices(tasks, task_names, seeds)
+    matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
+    aggregated = aggregates(matrices, reps, engine)
+    improved = improvements(matrices, reps, engine)
+    plot_aggregates(config, aggregated, improved, path)
+    in_block = len(matrices) * len(task_names) * len(seeds)
+    left_out = sum(len(runs) for algorithms in tasks.values() for runs in algorithms.values()) - in_block
+
+    def interval(low: float, high: float, digits: int) -> str:
+        return f"[{low:.{digits}f}, {high:.{digits}f}]" if len(seeds) > 1 else "n/a"
+
+    seed_label = f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+    outside = f"; {left_out} other imitation run(s) are not in this block" if left_out else ""
+    lines = [
+        f"**{len(task_names)} task(s) x {seed_label}** ({', '.join(task_names)}{outside}).",
         "",
         "| algorithm | IQM [95% CI] | mean [95% CI] | runs per task |",
         "|---|---|---|---|",
@@ -537,13 +691,27 @@ def _aggregate_section(config: Config, tasks: dict, path: Path, options: argpars
     for name, values in aggregated.items():
         iqm, mean = values["iqm"], values["mean"]
         lines.append(
-            f"| {display_name(name)} | {iqm[0]:.1f} [{iqm[1]:.1f}, {iqm[2]:.1f}] | {mean[0]:.1f} "
-            f"[{mean[1]:.1f}, {mean[2]:.1f}] | {matrices[name].shape[0]} |"
+            f"| {display_name(name, config)} | {iqm[0]:.1f} {interval(iqm[1], iqm[2], 1)} | {mean[0]:.1f} "
+            f"{interval(mean[1], mean[2], 1)} | {len(seeds)} |"
         )
     if improved:
         lines += ["", "| probability of improvement | P [95% CI] |", "|---|---|"]
-        lines += [f"| P({x} > {display_name(y)}) | {v[0]:.2f} [{v[1]:.2f}, {v[2]:.2f}] |" for x, y, v in improved]
-    return [*lines, "", f"![aggregates](img/{path.name})", ""]
+        lines += [
+            f"| P({x} > {display_name(y, config)}) | {v[0]:.2f} {interval(v[1], v[2], 2)} |" for x, y, v in improved
+        ]
+    return [*lines, "", f"![aggregates]({path.parent.name}/{path.name})", ""]
+
+
+def _alias_notes(config: Config) -> list[str]:
+    return [
+        f"- `{display_name(name, config)}`: one set of runs under several names (`same_as` in algorithms.yaml"
+        + (
+            '; unweighted regression on D is BC on D, so the "without DWR" ablation is the BC-on-D baseline).'
+            if name == "bc_all"
+            else ")."
+        )
+        for name in aliases(config)
+    ]
 
 
 def _commit_label(record: dict) -> str:
@@ -573,14 +741,14 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         "How to read this:",
         "",
         "- **Final score** (the headline) = mean D4RL-normalised score (x100, with the dataset's reference scores) "
-        "of the last evaluations of a run, mean ± std over seeds. Each evaluation = deterministic episodes.",
+        "of the last evaluations of a run, mean ± sample std (ddof=1) over seeds; `(n=k)` marks a cell with fewer "
+        "seeds than the fullest cell of its table. Each evaluation = deterministic episodes.",
         f"- **{MAX_LABEL}** = the maximum over all evaluations of a run (what the paper's tables average): an "
         "optimistic number, shown only as a secondary column (DESIGN.md section 4).",
         "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
         "training. Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
         "ones): context, not a like-for-like comparison.",
-        '- `bc_all (= adr_no_dwr)`: unweighted regression on D is BC on D, so the "without DWR" ablation and the '
-        "BC-on-D baseline are one set of runs.",
+        *_alias_notes(config),
         _oracle_note(config, records),
         "",
     ]

@@ -1,0 +1,122 @@
+"""benchmarks/report.py on hand-made records: the statistics it publishes say what the records say.
+
+These need no training: each record is a dict like the ones run_all.py writes, with only the fields the report
+reads. The end-to-end report (figures, paper numbers, oracles) is tested in test_benchmarks.py.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import _bench_config  # noqa: E402
+import report  # noqa: E402
+
+CONFIG = _bench_config.load_config()
+BUDGET = CONFIG.profiles["standard"].budget()
+
+
+def _record(task: str, algorithm: str, seed: int, final: float, *, budget=None, **extra) -> dict:
+    record = {
+        "profile": "standard",
+        "source": "local",
+        "task": task,
+        "algorithm": algorithm,
+        "seed": seed,
+        "final_score": final,
+        "max_score": final + 1.0,
+        "budget": BUDGET if budget is None else budget,
+        "evaluations": [[1, final], [2, final]],
+    }
+    record["key"] = _bench_config.run_key("standard", "local", task, algorithm, seed)
+    return {**record, **extra}
+
+
+def _tasks(records: list[dict]) -> dict:
+    (tasks,) = report.group_records(records).values()
+    return tasks
+
+
+def test_aggregates_are_like_for_like_blocks_of_tasks_and_seeds():
+    # t1 has 3 seeds of both algorithms, t2 only seed 0: a block of both tasks on seed 0, and a block of t1 alone
+    # on all 3 seeds (the only one whose confidence intervals mean anything).
+    records = [
+        _record("t1", a, s, 10.0 * s + (a == "bc_all")) for a in ("adr_upper_bound", "bc_all") for s in (0, 1, 2)
+    ]
+    records += [_record("t2", a, 0, 5.0) for a in ("adr_upper_bound", "bc_all")]
+    records.append(_record("t2", "adr_upper_bound", 1, 7.0))  # not shared by bc_all on t2: in no block
+    tasks = _tasks(records)
+    assert report.aggregate_slices(tasks) == [(["t1", "t2"], [0]), (["t1"], [0, 1, 2])]
+    matrices = report.score_matrices(tasks, ["t1", "t2"], [0])
+    np.testing.assert_array_equal(matrices["bc_all"], [[1.0, 5.0]])
+    np.testing.assert_array_equal(report.score_matrices(tasks, ["t1"], [0, 1, 2])["adr_upper_bound"], [[0], [10], [20]])
+
+
+def test_no_aggregate_block_without_a_seed_every_algorithm_shares():
+    records = [_record("t1", "adr_upper_bound", 1, 1.0), _record("t1", "bc_all", 2, 2.0)]
+    assert report.aggregate_slices(_tasks(records)) == []
+
+
+def test_aggregate_section_prints_no_interval_for_one_run_per_task_and_is_reproducible(tmp_path):
+    records = [_record(t, a, 0, v) for t, v in (("t1", 1.0), ("t2", 3.0)) for a in ("adr_upper_bound", "bc_all")]
+    records += [
+        _record(t, a, s, 2.0 + s + (a == "bc_all"))
+        for t in ("t1",)
+        for a in ("bc_all", "adr_upper_bound")
+        for s in (1, 2, 3)
+    ]
+    options = type("Options", (), {"reps": 200})()
+    first = report._aggregate_section(CONFIG, _tasks(records), tmp_path, "x", options)
+    text = "\n".join(first)
+    one_run_block, full_block = text.split("**1 task(s) x seeds 0, 1, 2, 3**")
+    assert "| adr_upper_bound | 2.0 n/a | 2.0 n/a | 1 |" in one_run_block
+    assert "n/a" not in full_block and "[" in full_block
+    assert report._aggregate_section(CONFIG, _tasks(records), tmp_path, "x", options) == first  # same CIs
+    assert (tmp_path / "aggregate_x.png").exists() and (tmp_path / "aggregate_x_seeds.png").exists()
+
+
+def test_findings_compare_each_task_on_the_seeds_both_algorithms_have():
+    # ADR has seeds 0-3 on t1 (mean 2.5) but beats bc_all on seed 0, the only seed bc_all has there.
+    records = [_record("t1", "adr_upper_bound", s, [4.0, 0.0, 1.0, 5.0][s]) for s in range(4)]
+    records += [_record("t1", "bc_all", 0, 3.0), _record("t1", "bc_demos", 0, 4.0), _record("t1", "bc_demos", 1, 9.0)]
+    lines = report.findings(CONFIG, _tasks(records))
+    assert any("than `bc_all (= adr_no_dwr)` on 1 of 1 tasks" in line for line in lines)
+    (demos,) = [line for line in lines if "`bc_demos`" in line]
+    assert "on 0 of 1 tasks" in demos and "t1 (2.0 vs 6.5, seeds 0, 1)" in demos
+    assert any("2 of 3 (task, algorithm) cells have fewer than 3 seeds" in line for line in lines)
+
+
+def test_std_over_seeds_is_the_sample_std_and_short_cells_are_marked():
+    assert report.mean_std([1.0, 2.0]) == "1.5 ± 0.7"  # ddof=1: 0.707, not the population 0.5
+    assert report.mean_std([3.0]) == "3.0"
+    records = [_record("t1", "adr_upper_bound", s, float(s)) for s in (0, 1)] + [_record("t1", "bc_all", 0, 4.0)]
+    (row,) = [line for line in report.overview_table(CONFIG, _tasks(records)) if line.startswith("| t1")]
+    assert "| 0.5 ± 0.7 | 4.0 (n=1) |" in row
+
+
+def test_records_of_an_earlier_budget_are_a_section_of_their_own_not_averaged_in():
+    old = {**BUDGET, "updates": BUDGET["updates"] // 2}
+    records = [_record("t1", "bc_all", 0, 1.0, budget=old), _record("t1", "bc_all", 2, 3.0)]
+    groups = report.group_records(records)
+    assert len(groups) == 2 and all(len(tasks["t1"]["bc_all"]) == 1 for tasks in groups.values())
+    summary = report.summary_markdown(records, "standard", "local", CONFIG)
+    assert "| t1 | bc_all (= adr_no_dwr) | 3.0 | 4.0 | 1 |" in summary  # the current budget's run only
+
+
+def test_records_without_a_key_are_told_apart_by_seed_and_oracles_by_name():
+    records = [{k: v for k, v in _record("t1", "bc_all", s, 1.0).items() if k != "key"} for s in (0, 2)]
+    assert len(report.latest_records(records)) == 2
+    assert report._is_oracle(CONFIG, "iql_oracle") and report._is_oracle(CONFIG, "td3bc_oracle")
+    assert not report._is_oracle(CONFIG, "bc_all")
+
+
+@pytest.mark.parametrize("alias, target", [("adr_no_dwr", "bc_all")])
+def test_display_names_come_from_same_as_in_the_config(alias, target):
+    assert CONFIG.algorithms[alias].same_as == target
+    assert report.display_name(target, CONFIG) == f"{target} (= {alias})"
+    assert report.display_name("bc_demos", CONFIG) == "bc_demos"
