@@ -101,6 +101,20 @@ def test_nan_rows_are_reported_with_the_dataset_and_count(minari_root):
         load_transitions(minari.load_dataset("test/hopper/nan-v0"), "dataset")
 
 
+@pytest.mark.parametrize("field, what", [("actions", "actions"), ("rewards", "rewards")])
+def test_nan_in_actions_or_rewards_alone_is_reported_by_name(minari_root, field, what):
+    from sb3_adr.datasets.rollout import collect_episodes
+    from sb3_adr.datasets.writer import write_dataset
+
+    episodes = collect_episodes("Hopper-v5", None, n_episodes=2, seed=0)
+    values = getattr(episodes[1], field)
+    values[2] = np.nan  # a whole action row / one reward
+    name = f"test/hopper/nan-{field}-v0"
+    write_dataset(name, episodes, env_id="Hopper-v5", ref_min_score=0.0, ref_max_score=1.0, force=True)
+    with pytest.raises(ValueError, match=rf"'{name}' has 1 row\(s\) with NaN or inf {what}"):
+        load_transitions(minari.load_dataset(name), "dataset")
+
+
 def test_unknown_dataset_fails_fast_and_says_how_to_get_it(minari_root):
     import time
 

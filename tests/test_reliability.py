@@ -39,11 +39,30 @@ def make(hopper_ids, env="Hopper-v5", **kwargs):
         ({"ade_weight": -1.0}, "`ade_weight` must be a number >= 0"),
         ({"policy_data": "expert"}, "Unknown policy_data"),
         ({"ade_update": "both"}, "Unknown ade_update='both'"),
+        ({"weight_temperature": 0.0}, "`weight_temperature` must be a positive number, got 0.0"),
+        ({"max_weight": -1.0}, "`max_weight` must be a positive number"),
+        ({"density_log_interval": 0}, "`density_log_interval` must be a positive integer"),
+        ({"policy_kwargs": {"activation_fn": "swish"}}, r"Unknown activation_fn='swish': choose one of \["),
+        ({"policy_kwargs": {"net_arch": [64, 0]}}, r"net_arch=\[64, 0\] must contain positive layer sizes"),
     ],
 )
 def test_bad_hyperparameters_are_refused_with_the_name_and_the_fix(hopper_ids, kwargs, match):
     with pytest.raises(ValueError, match=match):
         make(hopper_ids, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"total_timesteps": 0}, "`total_timesteps` must be a positive integer, got 0"),
+        ({"total_timesteps": 10, "log_interval": -1}, "`log_interval` must be a positive integer, got -1"),
+    ],
+)
+def test_bad_learn_arguments_are_refused_before_any_training(hopper_ids, kwargs, match):
+    model = make(hopper_ids)
+    with pytest.raises(ValueError, match=match):
+        model.learn(**kwargs)
+    assert not model.density_trained and model.num_timesteps == 0
 
 
 def test_env_and_dataset_spaces_must_agree(hopper_ids, halfcheetah_id):
