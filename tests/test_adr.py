@@ -63,6 +63,11 @@ def test_predict_refuses_non_numeric_observations(small_model):
         small_model.predict(np.array(["a"] * 11))
 
 
+def test_predict_refuses_a_dict_observation_for_a_box_model(small_model):
+    with pytest.raises(ValueError, match=r"Got a dict observation, but the model's observation space is Box"):
+        small_model.predict({"observation": np.zeros(11)})
+
+
 def test_evaluate_policy_works(small_model):
     mean, std = evaluate_policy(small_model, gym.make("Hopper-v5"), n_eval_episodes=2)
     assert np.isfinite(mean) and np.isfinite(std)
@@ -90,6 +95,20 @@ def test_load_with_env_checks_spaces(small_model, tmp_path):
     assert ADR.load(tmp_path / "m.zip", env=gym.make("Hopper-v5")).get_env() is not None
     with pytest.raises(ValueError, match="observation space"):
         ADR.load(tmp_path / "m.zip", env=gym.make("HalfCheetah-v5"))
+
+
+def test_load_with_env_of_another_action_space_is_refused(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    rescaled = gym.wrappers.RescaleAction(gym.make("Hopper-v5"), -2.0, 2.0)  # same observations, other bounds
+    with pytest.raises(ValueError, match=r"The env's action space Box\(-2.0, 2.0, \(3,\), float32\) differs"):
+        ADR.load(tmp_path / "m.zip", env=rescaled)
+
+
+def test_a_custom_learning_rate_callable_is_saved_as_its_final_value_with_a_warning(hopper_ids, tmp_path):
+    model = make(hopper_ids, learning_rate=lambda progress: 1e-3 * progress + 1e-4)
+    with pytest.warns(UserWarning, match=r"custom callable.*saved as the constant 0.0001"):
+        model.save(tmp_path / "m.zip")
+    assert ADR.load(tmp_path / "m.zip").lr_schedule(1.0) == pytest.approx(1e-4)
 
 
 def test_saved_data_is_plain_json(small_model, tmp_path):

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from sb3_adr.data import (
     DatasetNotFoundError,
+    check_action_space,
     flatten_batch,
     load_transitions,
     observation_statistics,
@@ -195,3 +196,16 @@ def test_density_ratio_weight_invariants(values, temperature):
     assert (result[order][1:] <= result[order][:-1] + 1e-9).all(), "larger W (more sub-optimal) never weighs more"
     shifted = density_ratio_weights(weight + 7.0, temperature=temperature)
     np.testing.assert_allclose(result.numpy(), shifted.numpy(), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "space, match",
+    [
+        (spaces.Box(-np.inf, np.inf, (2,)), r"The action space of the env must have finite bounds"),
+        (spaces.Box(np.array([-1.0, -np.inf]), np.array([1.0, 1.0])), r"must have finite bounds"),
+        (spaces.Discrete(3), r"needs a continuous \(Box\) action space, but the env has Discrete\(3\)"),
+    ],
+)
+def test_action_spaces_must_be_bounded_boxes(space, match):
+    with pytest.raises(ValueError, match=match):
+        check_action_space(space, "the env")
