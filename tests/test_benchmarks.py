@@ -202,6 +202,40 @@ def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, fi
     assert resumed["evaluations"] == uninterrupted["evaluations"]
 
 
+def test_sigkilled_run_all_resumes_with_the_numbers_of_an_uninterrupted_run(bench, tmp_path):
+    """A real ``kill -9`` of run_all.py and its workers mid-run (what ends every session's background jobs)."""
+    import signal
+    import subprocess
+    import time
+
+    config_dir = tmp_path / "configs"
+    shutil.copytree(BENCH_DIR / "configs", config_dir)
+    profiles = config_dir / "profiles.yaml"
+    smoke = profiles.read_text().replace(
+        "    updates: 200\n    eval_every: 50\n", "    updates: 3000\n    eval_every: 500\n"
+    )
+    assert smoke != profiles.read_text()
+    profiles.write_text(smoke)  # long enough to be killed between its first checkpoint and its end
+    killed, straight = tmp_path / "killed", tmp_path / "straight"
+    args = ["--algorithms", "bc_all", "--config-dir", str(config_dir)]
+    command = [sys.executable, str(BENCH_DIR / "run_all.py"), *_args(bench, killed, *args)]
+    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    key = _bench_config.run_key("smoke", "tiny", "hopper-medium", "bc_all", 0)
+    deadline = time.time() + 120
+    while _bench_io.latest_checkpoint(killed / "checkpoints" / key) is None:
+        assert process.poll() is None and time.time() < deadline, "run_all.py ended before its first checkpoint"
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (killed / "runs.jsonl").exists() or not _records(killed)  # killed before it finished
+    assert run_all.main(_args(bench, killed, *args)) == 0
+    assert run_all.main(_args(bench, straight, *args)) == 0
+    (resumed,), (uninterrupted,) = _records(killed), _records(straight)
+    assert resumed["resumed"] == 1 and uninterrupted["resumed"] == 0
+    assert resumed["evaluations"] == uninterrupted["evaluations"]
+    assert [update for update, _ in resumed["evaluations"]] == list(range(500, 3001, 500))
+
+
 def test_stack_seeds_groups_each_task_and_algorithm_but_not_max_ade(bench):
     plan = _smoke_plan(bench, ["adr_upper_bound", "adr_max_ade", "bc_all"], [0, 2], "unused")
     units = _bench_config.stack_seeds(plan.runs)
