@@ -111,7 +111,7 @@ class Algorithm:
 
 @dataclass(frozen=True)
 class Profile:
-    """A budget (DESIGN.md section 4's protocol with these numbers) and the default selection it runs."""
+    """A budget (the protocol of docs/index.md, Honesty notes, with these numbers) and the selection it runs."""
 
     name: str
     description: str

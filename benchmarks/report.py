@@ -3,8 +3,9 @@
     python benchmarks/report.py --results results/runs.jsonl --out docs/
 
 The headline of every table is the final score (mean of the last evaluations, D4RL-normalised x100); the max over
-evaluations is shown beside it, labelled as the paper's protocol (DESIGN.md section 4). The paper's published ADR
-numbers are put beside ours, marked as measured on D4RL data (and as maxima over training), which ours is not.
+evaluations is shown beside it, labelled as the paper's protocol (docs/index.md, Honesty notes). The paper's
+published ADR numbers are put beside ours, marked as measured on D4RL data (and as maxima over training), which
+ours is not.
 Aggregates over tasks: IQM and mean with 95% stratified-bootstrap confidence intervals and the probability of
 improvement of ADR over every other algorithm (rliable's method; see :func:`interval_engine`).
 """
@@ -744,7 +745,7 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         "of the last evaluations of a run, mean ± sample std (ddof=1) over seeds; `(n=k)` marks a cell with fewer "
         "seeds than the fullest cell of its table. Each evaluation = deterministic episodes.",
         f"- **{MAX_LABEL}** = the maximum over all evaluations of a run (what the paper's tables average): an "
-        "optimistic number, shown only as a secondary column (DESIGN.md section 4).",
+        "optimistic number, shown only as a secondary column (docs/index.md, Honesty notes).",
         "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
         "training. Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
         "ones): context, not a like-for-like comparison.",

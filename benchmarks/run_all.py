@@ -9,10 +9,11 @@ download): ADR against BC in a few minutes on 2 cores, then prints and saves a s
     python benchmarks/run_all.py --profile standard --stack-seeds   # each (task, algorithm)'s seeds as one model
     python benchmarks/report.py --results results/runs.jsonl --out docs/
 
-Tasks, profiles (budgets) and algorithms live in ``benchmarks/configs/*.yaml``. The protocol (DESIGN.md section 4):
-evaluate every ``eval_every`` policy updates with ``eval_episodes`` episodes, keep every evaluation; the headline is
-the final score (mean of the last 5 evaluations, D4RL-normalised x100), the max over evaluations (the paper's
-protocol) is kept beside it. A rerun skips finished runs; a killed run resumes from its last checkpoint.
+Tasks, profiles (budgets) and algorithms live in ``benchmarks/configs/*.yaml``. The protocol (docs/index.md,
+Honesty notes): evaluate every ``eval_every`` policy updates with ``eval_episodes`` episodes, keep every
+evaluation; the headline is the final score (mean of the last 5 evaluations, D4RL-normalised x100), the max over
+evaluations (the paper's protocol) is kept beside it. A rerun skips finished runs; a killed run resumes from its
+last checkpoint.
 """
 
 from __future__ import annotations

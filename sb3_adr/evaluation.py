@@ -9,7 +9,7 @@ import numpy as np
 from minari import MinariDataset
 from stable_baselines3.common.evaluation import evaluate_policy
 
-# D4RL reference (random, expert) returns, measured on the old v2 envs (DESIGN.md section 5).
+# D4RL reference (random, expert) returns, measured on the old v2 envs (docs/datasets.md).
 D4RL_REFERENCE_SCORES: dict[str, tuple[float, float]] = {
     "hopper": (-20.272305, 3234.3),
     "halfcheetah": (-280.178953, 12135.0),

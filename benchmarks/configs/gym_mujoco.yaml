@@ -1,6 +1,6 @@
 # Gym-MuJoCo, LfD(5): D^ = medium / medium-replay / medium-expert, D* = the 5 best episodes of the expert dataset.
 # Sources: `local` = datasets made by `sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR` (the D4RL recipe on the
-# v5 envs, DESIGN.md section 5); `minari` = the official Minari remote, which has only medium and expert (and
+# v5 envs, docs/datasets.md); `minari` = the official Minari remote, which has only medium and expert (and
 # simple): the medium-replay and medium-expert tasks are unavailable there.
 # paper_objective: the objective behind the paper's published ADR number (its hyper-parameter table: Eq. 11,
 # upper_bound, on every task except halfcheetah-medium-replay, which uses Eq. 9, weighted).

@@ -1,6 +1,6 @@
 # Kitchen, LfD(1): D^ = mixed / partial / complete, D* = its single best episode. The score is the normalised
 # task count: 100 * (reward sum) / 4, i.e. reference scores (0, 4); the evaluation env is the one recorded in the
-# dataset (its tasks_to_complete). FrankaKitchen-v1 needs mujoco < 3.12 (DESIGN.md section 5).
+# dataset (its tasks_to_complete). FrankaKitchen-v1 needs mujoco < 3.12 (docs/datasets.md).
 suite: kitchen
 defaults:
   domain: kitchen

@@ -1,4 +1,4 @@
-# Budgets of benchmarks/run_all.py. Every profile runs the same protocol (DESIGN.md section 4): evaluate every
+# Budgets of benchmarks/run_all.py. Every profile runs the same protocol (docs/index.md, Honesty notes): evaluate every
 # `eval_every` policy updates with `eval_episodes` episodes, keep every evaluation; the headline is the final score
 # (mean of the last `final_window` evaluations), the max over evaluations is kept as the paper's protocol.
 # `updates` counts policy gradient updates: the public code runs 1e6 iterations and updates the policy on every

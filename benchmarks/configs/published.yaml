@@ -31,7 +31,7 @@ adr:
   kitchen-partial: [80.6, 2.7]
   kitchen-complete: [95.0, 0.0]  # the paper's "kitchen-completed"; one seed only in its all-seeds table
 # The mean of the last 10 evaluations in the training logs the authors released (Adroit / Kitchen, 4 seeds),
-# from DESIGN.md section 4: the paper's own runs, scored the way our headline is.
+# (read from those logs by the project's design notes): the paper's own runs, scored the way our headline is.
 adr_final_from_logs:
   door-human: 1.7
   hammer-human: 1.8
