@@ -48,12 +48,14 @@ profiles:
 
   standard:
     description: >-
-      Every algorithm, 4 seeds, on the local hopper and halfcheetah datasets (walker2d and ant when their datasets
-      exist), at 1/20 of the paper's density steps and 1/25 of its policy updates. Measured on this project's
-      2-core machine (one core free): about 30 min of one core per (task, seed) on 1M-transition datasets (density
-      estimators ~15 steps/s, W ~0.2 ms per sample, BC ~600 updates/s, max ADE ~50 updates/s), so the 24 (task,
-      seed) pairs of hopper + halfcheetah take ~12 core-hours, plus ~15 min per pair for the IQL oracle (d3rlpy,
-      ~0.04 s per update; skipped without `make oracle-venv`): run it with --jobs 2 in the background; it resumes.
+      Every imitation algorithm and the IQL oracle, 4 seeds, on the local Gym-MuJoCo datasets (hopper,
+      halfcheetah, walker2d, ant), at 1/20 of the paper's density steps and 1/25 of its policy updates. Cost,
+      from the records of results/standard (runs.jsonl and density/*.json, 2026-12-14; wall times on the 2-core
+      machine with three jobs sharing it): per (task, seed) the two estimator pairs and W take a median 16 min
+      and the 7 imitation runs 13 min (max ADE 6 of them), 20-100 min together (median 30; the 2M-transition
+      medium-expert tasks cost most), and the IQL oracle a median 20 min more (9-47; d3rlpy, skipped without
+      `make oracle-venv`). The 48 (task, seed) pairs are about 40 h of one such job (48 x ~50 min): run
+      several in the background with --stack-seeds; each resumes where it stopped.
     source: local
     tasks: [gym_mujoco]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
