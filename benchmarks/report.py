@@ -27,7 +27,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _bench_config import CONFIG_DIR, Config, load_config, run_key
+from _bench_config import (
+    CONFIG_DIR,
+    Config,
+    ConfigError,
+    load_config,
+    make_plan,
+    resolve_algorithms,
+    run_key,
+    select_tasks,
+)
 from _bench_io import atomic_write_text, machine, read_records
 
 ADR_ALGORITHMS = ("adr_upper_bound", "adr_density_ratio")  # compared with every other algorithm
@@ -556,6 +565,7 @@ def _group_section(
     lines = [title, ""]
     if current:
         lines += [config.profiles[profile].description, ""]
+        lines += _progress(config, profile, source, tasks)
     lines += [
         f"Budget: {budget.get('density_steps')} steps per density estimator, {budget.get('updates')} policy updates "
         f"(batch {budget.get('batch_size')}), {budget.get('eval_episodes')} episodes every "
@@ -604,6 +614,47 @@ def _group_section(
         if final_logs is not None:
             lines += [f"The authors' released logs for this task: mean of the last 10 evaluations = {final_logs}.", ""]
     return lines
+
+
+def planned_runs(config: Config, profile: str, source: str) -> list[tuple[str, str, int]]:
+    """(task, algorithm, seed) of every run the profile's default selection plans on ``source`` (what
+    ``run_all.py --profile PROFILE --source SOURCE`` would run), in plan order."""
+    settings = config.profiles[profile]
+    tasks = [task for task in select_tasks(config, source, settings.tasks) if not task.unavailable]
+    algorithms = resolve_algorithms(config, settings.algorithms)
+    plan = make_plan(tasks, algorithms, settings.seeds, settings, "unused")
+    return [(run.task.name, run.algorithm.name, run.seed) for run in plan.runs]
+
+
+def _progress(config: Config, profile: str, source: str, tasks: dict[str, dict[str, Records]]) -> list[str]:
+    """How much of the profile's plan these records cover, and per task which runs are still missing."""
+    try:
+        planned = planned_runs(config, profile, source)
+    except ConfigError:  # a source the profile's task lists do not define (e.g. a test's own suite)
+        return []
+    done = {(t, a, r["seed"]) for t, algorithms in tasks.items() for a, runs in algorithms.items() for r in runs}
+    missing: dict[str, dict[int, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for task, algorithm, seed in planned:
+        if (task, algorithm, seed) not in done:
+            missing[task][seed].append(algorithm)
+    finished = len(planned) - sum(len(a) for seeds in missing.values() for a in seeds.values())
+    lines = [f"**Progress**: {finished} of the {len(planned)} runs this profile plans on `{source}` are finished."]
+    if not missing:
+        return [*lines, ""]
+    lines[0] += " Still to run:"
+    lines.append("")
+    for task, seeds in missing.items():
+        everything = {a for t, a, _ in planned if t == task}
+        by_algorithms: dict[tuple[str, ...], list[int]] = defaultdict(list)
+        for seed, algorithms in seeds.items():
+            by_algorithms[tuple(algorithms)].append(seed)
+        parts = [
+            f"seed{'s' if len(group) > 1 else ''} {', '.join(map(str, group))} "
+            f"({'every algorithm' if set(algorithms) == everything else ', '.join(algorithms)})"
+            for algorithms, group in by_algorithms.items()
+        ]
+        lines.append(f"- {task}: {'; '.join(parts)}")
+    return [*lines, ""]
 
 
 def _without_oracles(config: Config, tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:

@@ -120,3 +120,18 @@ def test_display_names_come_from_same_as_in_the_config(alias, target):
     assert CONFIG.algorithms[alias].same_as == target
     assert report.display_name(target, CONFIG) == f"{target} (= {alias})"
     assert report.display_name("bc_demos", CONFIG) == "bc_demos"
+
+
+def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
+    planned = report.planned_runs(CONFIG, "standard", "local")
+    assert len(planned) == 12 * 4 * 8  # Gym-MuJoCo x seeds {0, 2, 4, 6} x (7 imitation algorithms + IQL oracle)
+    skipped = {("hopper-medium", "bc_demos", 6)} | {("ant-medium", a, s) for _, a, s in planned[:8] for s in (2, 4)}
+    records = [_record(t, a, s, 1.0) for t, a, s in planned if (t, a, s) not in skipped]
+    lines = report._progress(CONFIG, "standard", "local", _tasks(records))
+    assert (
+        lines[0]
+        == f"**Progress**: {384 - 17} of the 384 runs this profile plans on `local` are finished. Still to run:"
+    )
+    assert "- hopper-medium: seed 6 (bc_demos)" in lines
+    assert "- ant-medium: seeds 2, 4 (every algorithm)" in lines
+    assert report._progress(CONFIG, "standard", "no-such-source", _tasks(records)) == []
