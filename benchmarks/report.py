@@ -187,11 +187,15 @@ def summary_markdown(records: Records, profile: str, source: str, config: Config
     groups = group_records(records)
     keys = [k for k in groups if k[:2] == (profile, source)]
     current = current_budget_id(config, profile)
-    if current is not None:
-        keys = [k for k in keys if k[2] == current]  # runs of an earlier budget are not this profile's any more
+    earlier = []
+    if current is not None:  # runs of an earlier budget are not this profile's any more
+        earlier = [k for k in keys if k[2] != current]
+        keys = [k for k in keys if k[2] == current]
     tasks = groups[keys[-1]] if keys else None
     if not tasks:
-        return f"No finished runs for profile {profile!r}, source {source!r} yet."
+        old = sum(len(runs) for k in earlier for algorithms in groups[k].values() for runs in algorithms.values())
+        note = f" ({old} runs of an earlier budget are in runs.jsonl: report.py shows them apart)" if old else ""
+        return f"No finished runs of the current budget of profile {profile!r}, source {source!r} yet{note}."
     window = _final_window(next(iter(next(iter(tasks.values())).values())))
     lines = [
         f"## Results: profile `{profile}`, source `{source}`",
@@ -221,22 +225,52 @@ def shared_seeds(tasks: dict[str, dict[str, Records]], task_names: Sequence[str]
     return sorted(set.intersection(*seed_sets)) if seed_sets else []
 
 
-def aggregate_slices(tasks: dict[str, dict[str, Records]]) -> list[tuple[list[str], list[int]]]:
-    """The (tasks, seeds) blocks the aggregates are computed on: complete for every algorithm, like for like.
+def aggregate_algorithms(tasks: dict[str, dict[str, Records]]) -> tuple[list[str], list[str]]:
+    """The algorithms the aggregates compare, and those left out because they ran on too few tasks.
 
-    First the tasks that every algorithm has, on the seeds they all share there; then, when some of those tasks
-    have more shared seeds than that, those tasks on their full shared seed set (fewer tasks, more runs each: the
-    only block with informative confidence intervals while the seeds are still being run). Blocks without a
-    shared seed are left out.
+    Aggregates need every algorithm on the same tasks, so one algorithm run on a few tasks only (a one-off
+    ``--algorithms X --tasks T``) would shrink them to those tasks: while fewer than half the tasks are common to
+    all, the algorithm with the fewest tasks is left out (and named). A task still being run (some algorithms
+    done) only drops that task.
     """
-    names = {a for algorithms in tasks.values() for a in algorithms}
+    coverage = defaultdict(set)
+    for task, algorithms in tasks.items():
+        for name in algorithms:
+            coverage[name].add(task)
+    kept, dropped = sorted(coverage), []
+    while len(kept) > 1 and 2 * len(set.intersection(*(coverage[a] for a in kept))) < len(tasks):
+        fewest = min(kept, key=lambda name: (len(coverage[name]), name))
+        kept.remove(fewest)
+        dropped.append(fewest)
+    return kept, dropped
+
+
+def aggregate_slices(
+    tasks: dict[str, dict[str, Records]], names: Sequence[str] | None = None
+) -> list[tuple[list[str], list[int]]]:
+    """The (tasks, seeds) blocks the aggregates are computed on: complete for every one of ``names``.
+
+    First the widest block: every task all of them have, on the seeds they all share there. Then, if another seed
+    set gives more runs, the deepest block: of the seed sets the tasks share (at least 2 seeds), the one that
+    maximises tasks x seeds (ties: more tasks), on every task that has it; while seeds are still being run this
+    is the block with informative confidence intervals. Blocks without a shared seed are left out.
+    """
+    names = set(names) if names is not None else {a for algorithms in tasks.values() for a in algorithms}
     common = [t for t, algorithms in tasks.items() if names <= set(algorithms)]
-    slices = [(common, shared_seeds(tasks, common))] if common else []
-    per_task = {t: shared_seeds(tasks, [t]) for t in common}
-    fullest = max(per_task.values(), key=len, default=[])
-    deep = [t for t in common if set(fullest) <= set(per_task[t])]
-    if slices and len(fullest) > len(slices[0][1]):
-        slices.append((deep, fullest))
+    if not common:
+        return []
+    restricted = {t: {a: tasks[t][a] for a in names} for t in common}
+    slices = [(common, shared_seeds(restricted, common))]
+    per_task = {t: shared_seeds(restricted, [t]) for t in common}
+
+    def block(seeds: list[int]) -> tuple[list[str], list[int]]:
+        return [t for t in common if set(seeds) <= set(per_task[t])], seeds
+
+    candidates = [block(seeds) for seeds in {tuple(v): list(v) for v in per_task.values() if len(v) > 1}.values()]
+    if candidates:
+        deep = max(candidates, key=lambda b: (len(b[0]) * len(b[1]), len(b[0])))
+        if len(deep[0]) * len(deep[1]) > len(common) * len(slices[0][1]):
+            slices.append(deep)
     return [(task_names, seeds) for task_names, seeds in slices if seeds]
 
 
@@ -285,13 +319,18 @@ def interval_engine() -> tuple[str, Callable[[dict, Callable, int], tuple[dict, 
 
         def engine(score_dict: dict, func: Callable, reps: int) -> tuple[dict, dict]:
             # rliable 1.2 draws its resamples from the global np.random (its random_state argument reaches only
-            # arch, which its bootstraps bypass): seed it, so that a regenerated report prints the same intervals.
+            # arch, which its bootstraps bypass): seed it for each entry, so that a regenerated report prints the
+            # same intervals and an entry's interval does not depend on the others; the caller's state is restored.
             state = np.random.get_state()
-            np.random.seed(0)
+            points, intervals = {}, {}
             try:
-                return library.get_interval_estimates(score_dict, func, reps=reps)
+                for key, value in score_dict.items():
+                    np.random.seed(0)
+                    point, interval = library.get_interval_estimates({key: value}, func, reps=reps)
+                    points[key], intervals[key] = point[key], interval[key]
             finally:
                 np.random.set_state(state)
+            return points, intervals
 
         engine({"probe": np.ones((2, 2))}, lambda x: np.array([x.mean()]), 5)
         return "rliable.library.get_interval_estimates", engine
@@ -377,7 +416,7 @@ def plot_curves(config: Config, source: str, tasks: dict[str, dict[str, Records]
     plt.close(fig)
 
 
-def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path) -> None:
+def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path, runs_per_task: int) -> None:
     """IQM and mean with their 95% CIs per algorithm, and the probabilities of improvement of ADR.
 
     With one run per task the intervals have no width (the bootstrap resamples runs within tasks): the points
@@ -385,6 +424,7 @@ def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path
     """
     plt = _plt()
     names = list(aggregated)
+    interval = "95% CI" if runs_per_task > 1 else "no CI: 1 run per task"
     fig, axes = plt.subplots(1, 3, figsize=(15, 0.45 * max(len(names), len(improved)) + 1.8))
     for ax, metric in zip(axes[:2], ("iqm", "mean"), strict=True):
         points = np.array([aggregated[n][metric] for n in names])
@@ -396,7 +436,7 @@ def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path
             capsize=3,
         )
         ax.set_yticks(range(len(names)), [display_name(n, config) for n in names], fontsize=8)
-        ax.set_xlabel(f"{metric.upper() if metric == 'iqm' else 'mean'} final normalised score (95% CI)")
+        ax.set_xlabel(f"{metric.upper() if metric == 'iqm' else 'mean'} final normalised score ({interval})")
         ax.grid(alpha=0.3)
     ax = axes[2]
     if improved:
@@ -406,7 +446,7 @@ def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path
         ax.set_yticks(range(len(improved)), [f"P({x} > {display_name(y, config)})" for x, y, _ in improved], fontsize=7)
         ax.axvline(0.5, color="grey", ls=":")
         ax.set_xlim(0, 1)
-    ax.set_xlabel("probability of improvement (95% CI)")
+    ax.set_xlabel(f"probability of improvement ({interval})")
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -502,11 +542,13 @@ def _comparison(config: Config, tasks: dict[str, dict[str, Records]], adr: str, 
         seeds = compared[task]
         return _mean_final(tasks[task][adr], seeds), _mean_final(tasks[task][baseline], seeds)
 
+    def partial(task: str) -> bool:
+        return len(compared[task]) < max(len(tasks[task][adr]), len(tasks[task][baseline]))
+
     def detail(task: str) -> str:
         ours, theirs = scores(task)
-        seeds = compared[task]
-        partial = len(seeds) < max(len(tasks[task][adr]), len(tasks[task][baseline]))
-        on_seeds = f", seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, sorted(seeds)))}" if partial else ""
+        seeds = sorted(compared[task])
+        on_seeds = f", seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}" if partial(task) else ""
         return f"{task} ({ours:.1f} vs {theirs:.1f}{on_seeds})"
 
     worse = [t for t in compared if scores(t)[0] <= scores(t)[1]]
@@ -514,9 +556,12 @@ def _comparison(config: Config, tasks: dict[str, dict[str, Records]], adr: str, 
         f"- `{adr}` has a higher mean final score than `{display_name(baseline, config)}` on "
         f"{len(compared) - len(worse)} of {len(compared)} tasks (each on the seeds both have)"
     )
-    if not worse:
-        return sentence + "."
-    return sentence + f"; it does **not** beat it on: {', '.join(detail(t) for t in worse)}."
+    if worse:
+        sentence += f"; it does **not** beat it on: {', '.join(detail(t) for t in worse)}"
+    partial_wins = [t for t in compared if t not in worse and partial(t)]
+    if partial_wins:  # the tables' means are over more seeds there and may read the other way
+        sentence += f"; wins on fewer seeds than the tables show: {', '.join(detail(t) for t in partial_wins)}"
+    return sentence + "."
 
 
 def findings(config: Config, tasks: dict[str, dict[str, Records]], oracles: Sequence[str] = ()) -> list[str]:
@@ -558,19 +603,26 @@ def _group_section(
     budget = json.loads(budget_json)
     known = profile in config.profiles
     current = budget_json == current_budget_id(config, profile)
-    stem = f"{profile}_{source}" + ("" if current else "_" + hashlib.sha1(budget_json.encode()).hexdigest()[:8])
+    recorded = bool(budget)
+    stem = f"{profile}__{source}" + ("" if current else "__" + hashlib.sha1(budget_json.encode()).hexdigest()[:8])
     title = f"## Profile `{profile}`, source `{source}`"
-    if known and not current:
+    if not recorded:
+        title += " (records without a budget)"
+    elif known and not current:
         title += " (records of an earlier budget, not the profile's current one)"
     lines = [title, ""]
     if current:
         lines += [config.profiles[profile].description, ""]
         lines += _progress(config, profile, source, tasks)
+    if recorded:
+        lines += [
+            f"Budget: {budget.get('density_steps')} steps per density estimator, {budget.get('updates')} policy "
+            f"updates (batch {budget.get('batch_size')}), {budget.get('eval_episodes')} episodes every "
+            f"{budget.get('eval_every')} updates; final score = mean of the last {budget.get('final_window')} "
+            "evaluations.",
+            "",
+        ]
     lines += [
-        f"Budget: {budget.get('density_steps')} steps per density estimator, {budget.get('updates')} policy updates "
-        f"(batch {budget.get('batch_size')}), {budget.get('eval_episodes')} episodes every "
-        f"{budget.get('eval_every')} updates; final score = mean of the last {budget.get('final_window')} evaluations.",
-        "",
         "### Final score, mean ± std over seeds (the headline)",
         "",
         *overview_table(config, tasks),
@@ -694,6 +746,8 @@ def _oracle_note(config: Config, records: Records) -> str:
 def _aggregate_section(config: Config, tasks: dict, img_dir: Path, stem: str, options: argparse.Namespace) -> list[str]:
     """The aggregate tables and figure of each block of :func:`aggregate_slices` (oracles left out)."""
     imitation = _without_oracles(config, tasks)
+    kept, dropped = aggregate_algorithms(imitation)
+    imitation = {t: {a: runs for a, runs in algorithms.items() if a in kept} for t, algorithms in imitation.items()}
     slices = aggregate_slices(imitation)
     if not slices:
         return []
@@ -706,8 +760,11 @@ def _aggregate_section(config: Config, tasks: dict, img_dir: Path, stem: str, op
         "aggregated on the same tasks and seeds.",
         "",
     ]
+    if dropped:
+        names = ", ".join(f"`{display_name(name, config)}`" for name in dropped)
+        lines += [f"Left out of the aggregates because they ran on too few of the tasks: {names}.", ""]
     for index, (task_names, seeds) in enumerate(slices):
-        path = img_dir / f"aggregate_{stem}{'' if index == 0 else '_seeds'}.png"
+        path = img_dir / f"aggregate_{stem}{'' if index == 0 else f'__block{index + 1}'}.png"
         lines += _aggregate_block(config, imitation, task_names, seeds, engine, path, options.reps)
     return lines
 
@@ -725,7 +782,7 @@ def _aggregate_block(
     matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
     aggregated = aggregates(matrices, reps, engine)
     improved = improvements(matrices, reps, engine)
-    plot_aggregates(config, aggregated, improved, path)
+    plot_aggregates(config, aggregated, improved, path, len(seeds))
     in_block = len(matrices) * len(task_names) * len(seeds)
     left_out = sum(len(runs) for algorithms in tasks.values() for runs in algorithms.values()) - in_block
 
@@ -754,7 +811,8 @@ def _aggregate_block(
     return [*lines, "", f"![aggregates]({path.parent.name}/{path.name})", ""]
 
 
-def _alias_notes(config: Config) -> list[str]:
+def _alias_notes(config: Config, records: Records) -> list[str]:
+    ran = {r["algorithm"] for r in records}
     return [
         f"- `{display_name(name, config)}`: one set of runs under several names (`same_as` in algorithms.yaml"
         + (
@@ -763,6 +821,7 @@ def _alias_notes(config: Config) -> list[str]:
             else ")."
         )
         for name in aliases(config)
+        if name in ran
     ]
 
 
@@ -800,12 +859,16 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
         "training. Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
         "ones): context, not a like-for-like comparison.",
-        *_alias_notes(config),
+        *_alias_notes(config, records),
         _oracle_note(config, records),
         "",
     ]
     out_dir = results_path.parent
-    for key, tasks in sorted(group_records(records).items()):
+
+    def order(key: GroupKey) -> tuple:  # per (profile, source), the current budget's section first
+        return key[0], key[1], key[2] != current_budget_id(config, key[0]), key[2]
+
+    for key, tasks in sorted(group_records(records).items(), key=lambda item: order(item[0])):
         lines += _group_section(config, key, tasks, out_dir, img_dir, options)
     return "\n".join(lines) + "\n"
 

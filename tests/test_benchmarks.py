@@ -339,7 +339,7 @@ def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run,
     assert "does **not** beat" in text or "on 1 of 1 tasks" in text
     assert "python benchmarks/run_all.py --profile smoke" in text and "CPUs" in text
     for name in ("curves", "aggregate", "actions_tsne"):
-        assert (docs / "img" / f"{name}_smoke_tiny.png").stat().st_size > 1000
+        assert (docs / "img" / f"{name}_smoke__tiny.png").stat().st_size > 1000
 
 
 def test_own_stratified_bootstrap_resamples_within_tasks():

@@ -6,6 +6,7 @@ reads. The end-to-end report (figures, paper numbers, oracles) is tested in test
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -32,6 +33,11 @@ def _record(task: str, algorithm: str, seed: int, final: float, *, budget=None, 
         "max_score": final + 1.0,
         "budget": BUDGET if budget is None else budget,
         "evaluations": [[1, final], [2, final]],
+        "wall_s": 1.0,
+        "dataset": "local/hopper/medium-v0",
+        "demonstrations": "local/hopper/expert-v0",
+        "n_demos": 5,
+        "reference": [0.0, 100.0],
     }
     record["key"] = _bench_config.run_key("standard", "local", task, algorithm, seed)
     return {**record, **extra}
@@ -57,6 +63,31 @@ def test_aggregates_are_like_for_like_blocks_of_tasks_and_seeds():
     np.testing.assert_array_equal(report.score_matrices(tasks, ["t1"], [0, 1, 2])["adr_upper_bound"], [[0], [10], [20]])
 
 
+def test_the_deep_block_is_the_seed_set_with_the_most_runs():
+    # t1 has seeds 0-3, t2 and t3 seeds 0-2, t4 seed 0: 3 tasks x 3 seeds (9 runs) beats t1 x 4 seeds (4 runs).
+    seeds = {"t1": (0, 1, 2, 3), "t2": (0, 1, 2), "t3": (0, 1, 2), "t4": (0,)}
+    records = [_record(t, a, s, 1.0) for t, ss in seeds.items() for s in ss for a in ("adr_upper_bound", "bc_all")]
+    assert report.aggregate_slices(_tasks(records)) == [
+        (["t1", "t2", "t3", "t4"], [0]),
+        (["t1", "t2", "t3"], [0, 1, 2]),
+    ]
+
+
+def test_an_algorithm_run_on_few_tasks_is_left_out_of_the_aggregates_and_named(tmp_path):
+    records = [
+        _record(t, a, s, 1.0) for t in ("t1", "t2", "t3") for s in (0, 1, 2) for a in ("adr_upper_bound", "bc_all")
+    ]
+    records.append(_record("t1", "bc_demos", 0, 9.0))  # a one-off run
+    tasks = _tasks(records)
+    assert report.aggregate_algorithms(tasks) == (["adr_upper_bound", "bc_all"], ["bc_demos"])
+    text = "\n".join(report._aggregate_section(CONFIG, tasks, tmp_path, "x", type("O", (), {"reps": 50})()))
+    assert "Left out of the aggregates because they ran on too few of the tasks: `bc_demos`." in text
+    assert "**3 task(s) x seeds 0, 1, 2**" in text and "| bc_demos |" not in text
+    # A task still being run (some algorithms done) drops only that task, not the algorithms missing there.
+    partial = records[:-1] + [_record("t4", "adr_upper_bound", 0, 1.0)]
+    assert report.aggregate_algorithms(_tasks(partial)) == (["adr_upper_bound", "bc_all"], [])
+
+
 def test_no_aggregate_block_without_a_seed_every_algorithm_shares():
     records = [_record("t1", "adr_upper_bound", 1, 1.0), _record("t1", "bc_all", 2, 2.0)]
     assert report.aggregate_slices(_tasks(records)) == []
@@ -75,9 +106,22 @@ def test_aggregate_section_prints_no_interval_for_one_run_per_task_and_is_reprod
     text = "\n".join(first)
     one_run_block, full_block = text.split("**1 task(s) x seeds 0, 1, 2, 3**")
     assert "| adr_upper_bound | 2.0 n/a | 2.0 n/a | 1 |" in one_run_block
-    assert "n/a" not in full_block and "[" in full_block
+    assert "n/a" not in full_block
+    ((low, high),) = re.findall(r"\| adr_upper_bound \| [\d.]+ \[([\d.]+), ([\d.]+)\]", full_block)
+    assert float(low) < float(high)  # a real interval, not a zero-width one
     assert report._aggregate_section(CONFIG, _tasks(records), tmp_path, "x", options) == first  # same CIs
-    assert (tmp_path / "aggregate_x.png").exists() and (tmp_path / "aggregate_x_seeds.png").exists()
+    assert (tmp_path / "aggregate_x.png").exists() and (tmp_path / "aggregate_x__block2.png").exists()
+
+
+def test_rliable_intervals_are_seeded_per_entry_and_leave_the_global_stream_alone():
+    name, engine = report.interval_engine()
+    scores = np.arange(12, dtype=float).reshape(4, 3)
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    _, alone = engine({"a": scores}, lambda x: np.array([x.mean()]), 100)
+    _, together = engine({"b": scores[::-1] * 3, "a": scores}, lambda x: np.array([x.mean()]), 100)
+    np.testing.assert_array_equal(alone["a"], together["a"])  # an entry's interval does not depend on the others
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
 
 
 def test_findings_compare_each_task_on_the_seeds_both_algorithms_have():
@@ -85,7 +129,8 @@ def test_findings_compare_each_task_on_the_seeds_both_algorithms_have():
     records = [_record("t1", "adr_upper_bound", s, [4.0, 0.0, 1.0, 5.0][s]) for s in range(4)]
     records += [_record("t1", "bc_all", 0, 3.0), _record("t1", "bc_demos", 0, 4.0), _record("t1", "bc_demos", 1, 9.0)]
     lines = report.findings(CONFIG, _tasks(records))
-    assert any("than `bc_all (= adr_no_dwr)` on 1 of 1 tasks" in line for line in lines)
+    (bc_all,) = [line for line in lines if "`bc_all (= adr_no_dwr)`" in line]
+    assert "on 1 of 1 tasks" in bc_all and "wins on fewer seeds than the tables show: t1 (4.0 vs 3.0, seed 0)" in bc_all
     (demos,) = [line for line in lines if "`bc_demos`" in line]
     assert "on 0 of 1 tasks" in demos and "t1 (2.0 vs 6.5, seeds 0, 1)" in demos
     assert any("2 of 3 (task, algorithm) cells have fewer than 3 seeds" in line for line in lines)
@@ -101,11 +146,30 @@ def test_std_over_seeds_is_the_sample_std_and_short_cells_are_marked():
 
 def test_records_of_an_earlier_budget_are_a_section_of_their_own_not_averaged_in():
     old = {**BUDGET, "updates": BUDGET["updates"] // 2}
-    records = [_record("t1", "bc_all", 0, 1.0, budget=old), _record("t1", "bc_all", 2, 3.0)]
+    records = [_record("t1", "bc_all", 2, 3.0), _record("t1", "bc_all", 0, 1.0, budget=old)]  # the old one last
     groups = report.group_records(records)
     assert len(groups) == 2 and all(len(tasks["t1"]["bc_all"]) == 1 for tasks in groups.values())
     summary = report.summary_markdown(records, "standard", "local", CONFIG)
     assert "| t1 | bc_all (= adr_no_dwr) | 3.0 | 4.0 | 1 |" in summary  # the current budget's run only
+    assert "| 1.0 |" not in summary
+    only_old = report.summary_markdown(records[1:], "standard", "local", CONFIG)
+    assert "No finished runs of the current budget" in only_old and "1 runs of an earlier budget" in only_old
+
+
+def test_sections_of_two_budgets_write_figures_of_their_own(tmp_path):
+    old = {**BUDGET, "updates": BUDGET["updates"] // 2}
+    records = [  # run_all.py never reruns a finished key, so the old budget's runs are other seeds
+        _record("t1", a, seed, 1.0, budget=b)
+        for a in ("adr_upper_bound", "bc_all")
+        for seed, b in ((0, old), (2, BUDGET))
+    ]
+    options = type("Options", (), {"reps": 50, "tsne_points": 50, "command": "python benchmarks/report.py"})()
+    text = report.results_markdown(records, CONFIG, tmp_path / "runs.jsonl", tmp_path / "docs", options)
+    current, earlier = text.split("## Profile `standard`, source `local`")[1:]
+    assert "earlier budget" in earlier and "earlier budget" not in current  # the current budget's section first
+    figures = [set(re.findall(r"img/([\w.-]+\.png)", section)) for section in (current, earlier)]
+    assert figures[0] and figures[1] and not figures[0] & figures[1]
+    assert all((tmp_path / "docs" / "img" / name).exists() for name in figures[0] | figures[1])
 
 
 def test_records_without_a_key_are_told_apart_by_seed_and_oracles_by_name():
