@@ -825,8 +825,17 @@ def _alias_notes(config: Config, records: Records) -> list[str]:
     ]
 
 
-def _commit_label(record: dict) -> str:
-    return str(record.get("git_commit", "unknown"))[:12] + (" (dirty)" if record.get("git_dirty") else "")
+def commit_summary(records: Records) -> str:
+    """The commits the runs were made at, in the order they were first used, with how many runs each (and how many
+    of those from a tree with uncommitted changes)."""
+    runs: dict[str, list[bool]] = {}
+    for record in sorted(records, key=lambda r: r.get("finished_at", "")):
+        runs.setdefault(str(record.get("git_commit", "unknown"))[:12], []).append(bool(record.get("git_dirty")))
+    labels = []
+    for commit, dirty in runs.items():
+        extra = f", {sum(dirty)} with uncommitted changes" if any(dirty) else ""
+        labels.append(f"{commit} ({len(dirty)}{extra})")
+    return ", ".join(labels)
 
 
 def results_markdown(records: Records, config: Config, results_path: Path, out: Path, options) -> str:
@@ -834,7 +843,6 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
     img_dir = out / "img"
     img_dir.mkdir(parents=True, exist_ok=True)
     info = machine()
-    commits = sorted({_commit_label(r) for r in records})
     commands = sorted({r["command"] for r in records if r.get("command")})
     lines = [
         "# Benchmark results",
@@ -843,7 +851,7 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         f"({len(records)} runs).",
         "",
         f"Machine: {info['platform']}, {info['processor']}, {info['cpus']} CPUs ({info['nproc']} usable, `nproc`), "
-        f"Python {info['python']}. Commits of the runs: {', '.join(commits)}.",
+        f"Python {info['python']}. Commits of the runs (runs each): {commit_summary(records)}.",
         "",
         "Commands that produced the runs:",
         "",

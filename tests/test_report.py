@@ -199,3 +199,12 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     assert "- hopper-medium: seed 6 (bc_demos)" in lines
     assert "- ant-medium: seeds 2, 4 (every algorithm)" in lines
     assert report._progress(CONFIG, "standard", "no-such-source", _tasks(records)) == []
+
+
+def test_commits_are_listed_once_each_with_their_run_counts():
+    records = [
+        {"git_commit": "b" * 40, "git_dirty": True, "finished_at": "2026-12-14T01:00:00+0000"},
+        {"git_commit": "a" * 40, "git_dirty": False, "finished_at": "2026-12-13T01:00:00+0000"},
+        {"git_commit": "b" * 40, "git_dirty": False, "finished_at": "2026-12-14T02:00:00+0000"},
+    ]
+    assert report.commit_summary(records) == f"{'a' * 12} (1), {'b' * 12} (2, 1 with uncommitted changes)"
