@@ -180,6 +180,17 @@ def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
     assert "| hopper-medium | paper ADR (published) |" in (first_run / "summary.md").read_text()
 
 
+def test_the_main_jobs_output_folder_ships_without_records():
+    """`make run` on a fresh clone must train: no finished runs of the default profile in the default --out."""
+    import subprocess
+
+    repo = BENCH_DIR.parent
+    listed = subprocess.run(["git", "ls-files", "results/runs.jsonl"], cwd=repo, capture_output=True, text=True)
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout")
+    assert listed.stdout == "", "results/runs.jsonl is committed: make run would find its runs finished"
+
+
 def test_rerun_skips_finished_runs(bench, first_run, capsys):
     lines_before = (first_run / "runs.jsonl").read_text().count("\n")
     assert run_all.main(_args(bench, first_run, "--algorithms", *ALGORITHMS)) == 0
