@@ -1,6 +1,8 @@
-"""Turn ``runs.jsonl`` into ``docs/results.md`` and PNG figures in ``docs/img/``.
+"""Turn ``runs.jsonl`` into ``<out>/results.md`` and PNG figures in ``<out>/img/`` (``--out`` defaults to docs/).
 
-    python benchmarks/report.py --results results/runs.jsonl --out docs/
+    python benchmarks/report.py --results results/runs.jsonl --out results/report      # after run_all.py
+    python benchmarks/report.py --results results/quick/runs.jsonl --out docs/          # this project's pages
+    python benchmarks/report.py --results results/standard/runs.jsonl --out docs/standard
 
 The headline of every table is the final score (mean of the last evaluations, D4RL-normalised x100); the max over
 evaluations is shown beside it, labelled as the paper's protocol (docs/index.md, Honesty notes). The paper's
@@ -214,7 +216,7 @@ def summary_markdown(records: Records, profile: str, source: str, config: Config
         paper = published(config, task)
         if paper is not None:
             lines.append(f"| {task} | paper ADR (published) | - | {paper[0]:.1f} ± {paper[1]:.1f} | - |")
-    lines += ["", "Full report: `python benchmarks/report.py --results <out>/runs.jsonl --out docs/`."]
+    lines += ["", "Full report: `python benchmarks/report.py --results <out>/runs.jsonl --out <out>/report`."]
     return "\n".join(lines) + "\n"
 
 
@@ -905,7 +907,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if options.source:
         records = [r for r in records if r.get("source") in options.source]
     if not records:
-        print(f"report.py: no finished runs in {results_path} (for the selection)", file=sys.stderr)
+        print(
+            f"report.py: no finished runs in {results_path} (for the selection): run benchmarks/run_all.py first "
+            "(it writes <out>/runs.jsonl); this project's own records are results/quick/runs.jsonl and "
+            "results/standard/runs.jsonl",
+            file=sys.stderr,
+        )
         return 1
     out = Path(options.out)
     text = results_markdown(records, load_config(options.config_dir), results_path, out, options)

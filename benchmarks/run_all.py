@@ -7,13 +7,13 @@ download): ADR against BC in a few minutes on 2 cores, then prints and saves a s
     python benchmarks/run_all.py --profile standard --source local --tasks 'hopper-*' 'halfcheetah-*' --jobs 2
     python benchmarks/run_all.py --profile standard --backend ray --address auto
     python benchmarks/run_all.py --profile standard --stack-seeds   # each (task, algorithm)'s seeds as one model
-    python benchmarks/report.py --results results/runs.jsonl --out docs/
+    python benchmarks/report.py --results results/runs.jsonl --out results/report   # results.md + figures
 
 Tasks, profiles (budgets) and algorithms live in ``benchmarks/configs/*.yaml``. The protocol (docs/index.md,
 Honesty notes): evaluate every ``eval_every`` policy updates with ``eval_episodes`` episodes, keep every
-evaluation; the headline is the final score (mean of the last 5 evaluations, D4RL-normalised x100), the max over
-evaluations (the paper's protocol) is kept beside it. A rerun skips finished runs; a killed run resumes from its
-last checkpoint.
+evaluation; the headline is the final score (mean of the profile's last ``final_window`` evaluations,
+D4RL-normalised x100), the max over evaluations (the paper's protocol) is kept beside it. A rerun skips finished
+runs; a killed run resumes from its last checkpoint.
 """
 
 from __future__ import annotations
@@ -67,7 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--stack-seeds",
         action="store_true",
         help="train the seeds of each (task, algorithm) together as one batched model (sb3_adr.learn_stacked): "
-        "same results statistically, faster policy phase; max ADE runs stay single",
+        "the same batches, so the same results up to floating-point rounding; faster policy phase; max ADE runs stay "
+        "single",
     )
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep finished runs' last checkpoint (model)")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
@@ -153,7 +154,15 @@ def plan_from_args(args: argparse.Namespace, config: Config, command: str) -> tu
         raise ConfigError(f"Unknown --profile {args.profile!r}; choose from {sorted(config.profiles)}.")
     profile = config.profiles[args.profile]
     source = args.source or profile.source
-    tasks = select_tasks(config, source, args.tasks or profile.tasks)
+    try:
+        tasks = select_tasks(config, source, args.tasks or profile.tasks)
+    except ConfigError as error:
+        if args.tasks:
+            raise
+        raise ConfigError(
+            f"profile {profile.name!r} runs the task lists {list(profile.tasks)}, which have no task of --source "
+            f"{source!r}: pass --tasks (e.g. 'hopper-*') or a profile made for that source ({error})"
+        ) from error
     algorithms = resolve_algorithms(config, args.algorithms or profile.algorithms)
     seeds = args.seeds if args.seeds is not None else list(profile.seeds)
     available = [task for task in tasks if not task.unavailable]
@@ -273,8 +282,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
         ready, missing = prepare_datasets(list({run.task.name: run.task for run in plan.runs}.values()))
         plan, skipped = restrict_plan(plan, ready), {**skipped, **missing}
-        plan, no_oracle = drop_unavailable_oracles(plan)
-        skipped.update(no_oracle)
+    plan, no_oracle = drop_unavailable_oracles(plan)
+    skipped.update(no_oracle)
     for name, reason in skipped.items():
         print(f"skipping {name}: {reason}")
     print(
@@ -284,6 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         for run in plan.runs:
             print(f"  {run.key}" + (f"  (density {run.density.key})" if run.density else ""))
+        print("(--dry-run does not look for the datasets: a run whose data is missing is skipped, or its data made,")
+        print(" when it is run)")
         return 0
     start = time.time()
     failures = execute_plan(plan, args, runs_path) if plan.runs else {}

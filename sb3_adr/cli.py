@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 
 def _positive_int(text: str) -> int:
@@ -92,7 +93,7 @@ def _add_behavior(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--checkpoint-every", type=_positive_int, default=20_000, help="steps between checkpoints")
     train.add_argument("--seed", type=int, default=0, help="seed of SAC and the environment")
     train.add_argument("--eval-episodes", type=_positive_int, default=10, help="evaluation episodes per checkpoint")
-    train.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    train.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_behavior_train)
 
@@ -196,7 +197,7 @@ def _cmd_datasets_info(args: argparse.Namespace) -> int:
 
 
 def _add_common_make_args(parser: argparse.ArgumentParser, prefix: str) -> None:
-    parser.add_argument("--prefix", default=prefix, help=f"namespace of the dataset ids (default {prefix!r})")
+    parser.add_argument("--prefix", default=prefix, help="namespace of the dataset ids")
     parser.add_argument("--force", action="store_true", help="overwrite existing datasets with the same ids")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the rollouts")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -220,7 +221,7 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--medium-fraction", type=_fraction, default=1 / 3, help="medium = this fraction of expert")
     make.add_argument("--ref-episodes", type=_positive_int, default=100, help="episodes behind the ref scores")
     make.add_argument("--only", default=None, help="comma-separated subset, e.g. medium,expert")
-    make.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    make.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
     _add_common_make_args(make, "local")
     make.set_defaults(func=_cmd_datasets_make)
 
@@ -230,19 +231,19 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
         description="Roll out the Hopper-v5 expert/medium actors shipped in sb3_adr/datasets/weights into "
         "<prefix>/hopper/{random,medium,expert,medium-expert}-v0.",
     )
-    embedded.add_argument("--size", type=_positive_int, default=None, help="transitions per dataset")
+    embedded.add_argument("--size", type=_positive_int, default=None, help="transitions per dataset (None: 50000)")
     embedded.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
-    embedded.add_argument("--threads", type=_positive_int, default=1, help="torch threads (default 1)")
+    embedded.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
     _add_common_make_args(embedded, "embedded")
     embedded.set_defaults(func=_cmd_datasets_embedded)
 
     synthetic = commands.add_parser(
         "synthetic",
         help="make small synthetic Adroit / Kitchen datasets from scripted and noisy policies",
-        description="Scripted controllers (and noisy versions of them) for AdroitHandDoor/Pen/Hammer/Relocate-v1 "
-        "and FrankaKitchen-v1, written under synthetic/<env>/...: NOT the human/cloned D4RL data.",
+        description="Scripted controllers (and noisy versions of them) for AdroitHandDoor-v1 and FrankaKitchen-v1, "
+        "written under synthetic/<env>/...: NOT the human/cloned D4RL data.",
     )
-    synthetic.add_argument("env_id", metavar="ENV_ID", help="AdroitHandDoor-v1, ..., or FrankaKitchen-v1")
+    synthetic.add_argument("env_id", metavar="ENV_ID", help="AdroitHandDoor-v1 or FrankaKitchen-v1")
     synthetic.add_argument("--episodes", type=_positive_int, default=None, help="episodes per dataset")
     synthetic.add_argument("--noise", type=float, default=None, help="std of the Gaussian action noise")
     synthetic.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
@@ -264,12 +265,19 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     info.set_defaults(func=_cmd_datasets_info)
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose ``--help`` shows the defaults; sub-commands are made of the same class."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``sb3-adr`` (subcommands ``behavior`` and ``datasets``)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="sb3-adr",
         description="ADR tooling: SB3 SAC behaviour policies and local Minari datasets made with the D4RL recipe.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_behavior(subparsers)

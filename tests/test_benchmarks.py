@@ -150,6 +150,13 @@ def test_missing_local_dataset_is_skipped_with_how_to_make_it(bench, tmp_path, c
     assert "sb3-adr datasets make Walker2d-v5" in capsys.readouterr().out
 
 
+def test_a_source_the_profiles_tasks_lack_says_to_pass_tasks(capsys):
+    assert run_all.main(["--source", "local", "--dry-run"]) == 2  # quick profile: embedded tasks only
+    assert "profile 'quick' runs the task lists ['embedded'], which have no task of --source 'local'" in (
+        capsys.readouterr().err
+    )
+
+
 def test_unknown_task_pattern_is_an_error_that_lists_the_tasks(capsys):
     assert run_all.main(["--source", "local", "--tasks", "no-such-task*", "--dry-run"]) == 2
     assert "hopper-medium" in capsys.readouterr().err

@@ -54,6 +54,15 @@ def test_every_command_has_help(argv, capsys):
     assert "usage: sb3-adr" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize(
+    "argv, default",
+    [(["datasets", "make"], "(default: 1000000)"), (["behavior", "train"], "(default: 20000)")],
+)
+def test_sub_command_help_shows_the_defaults(argv, default, capsys):
+    assert _help_of(argv) == 0
+    assert default in " ".join(capsys.readouterr().out.split())
+
+
 def test_behavior_train_writes_the_shared_layout(tiny_run):
     records = read_checkpoints(tiny_run)
     assert [record["steps"] for record in records] == [200, 400]

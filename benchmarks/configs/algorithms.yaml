@@ -62,8 +62,9 @@ iql_oracle:
     return_based_reward_multiplier: 1000.0  # rewards scaled by 1000 / (max - min episode return), as d3rlpy does
     cosine_actor_lr: true                    # actor learning rate cosine-annealed over the profile's updates
 cql_oracle:
-  # Not in the standard profile: 0.40 s per update on this project's 2-core machine (IQL: 0.036 s), i.e. over
-  # 2 hours per run at the standard budget. Select it with --algorithms cql_oracle where a GPU is at hand.
+  # Not in the standard profile: about 0.4 s per update on this project's 2-core machine in a short timing
+  # during development (IQL: 0.06 s, the median of its standard runs), i.e. over 2 hours per run at the standard
+  # budget. Select it with --algorithms cql_oracle where a GPU is at hand.
   label: CQL (oracle, true rewards; d3rlpy)
   role: oracle
   engine: d3rlpy
