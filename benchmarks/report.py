@@ -448,7 +448,9 @@ def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path
         ax.set_yticks(range(len(improved)), [f"P({x} > {display_name(y, config)})" for x, y, _ in improved], fontsize=7)
         ax.axvline(0.5, color="grey", ls=":")
         ax.set_xlim(0, 1)
-    ax.set_xlabel(f"probability of improvement ({interval})")
+    ax.set_xlabel(
+        f"probability of improvement P(X > Y) ({interval})" if runs_per_task > 1 else "P(X > Y) (no CI: 1 run per task)"
+    )
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
