@@ -247,23 +247,20 @@ def aggregate_algorithms(tasks: dict[str, dict[str, Records]]) -> tuple[list[str
     return kept, dropped
 
 
-def aggregate_slices(
-    tasks: dict[str, dict[str, Records]], names: Sequence[str] | None = None
-) -> list[tuple[list[str], list[int]]]:
-    """The (tasks, seeds) blocks the aggregates are computed on: complete for every one of ``names``.
+def aggregate_slices(tasks: dict[str, dict[str, Records]]) -> list[tuple[list[str], list[int]]]:
+    """The (tasks, seeds) blocks the aggregates are computed on: complete for every algorithm of ``tasks``.
 
     First the widest block: every task all of them have, on the seeds they all share there. Then, if another seed
     set gives more runs, the deepest block: of the seed sets the tasks share (at least 2 seeds), the one that
     maximises tasks x seeds (ties: more tasks), on every task that has it; while seeds are still being run this
     is the block with informative confidence intervals. Blocks without a shared seed are left out.
     """
-    names = set(names) if names is not None else {a for algorithms in tasks.values() for a in algorithms}
+    names = {a for algorithms in tasks.values() for a in algorithms}
     common = [t for t, algorithms in tasks.items() if names <= set(algorithms)]
     if not common:
         return []
-    restricted = {t: {a: tasks[t][a] for a in names} for t in common}
-    slices = [(common, shared_seeds(restricted, common))]
-    per_task = {t: shared_seeds(restricted, [t]) for t in common}
+    slices = [(common, shared_seeds(tasks, common))]
+    per_task = {t: shared_seeds(tasks, [t]) for t in common}
 
     def block(seeds: list[int]) -> tuple[list[str], list[int]]:
         return [t for t in common if set(seeds) <= set(per_task[t])], seeds
