@@ -357,11 +357,19 @@ def aggregates(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> 
 
 
 def improvements(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> list[tuple[str, str, tuple]]:
-    """P(X > Y) with a 95% CI, for X in the ADR algorithms and every other algorithm Y."""
+    """P(X > Y) with a 95% CI, for X in the ADR algorithms and every other algorithm Y (two ADR algorithms are
+    compared once: P(Y > X) is 1 - P(X > Y))."""
     from rliable import metrics
 
+    def compared(x: str, y: str) -> bool:
+        return y != x and not (y in ADR_ALGORITHMS and ADR_ALGORITHMS.index(y) < ADR_ALGORITHMS.index(x))
+
     pairs = {
-        f"{x},{y}": (matrices[x], matrices[y]) for x in ADR_ALGORITHMS if x in matrices for y in matrices if y != x
+        f"{x},{y}": (matrices[x], matrices[y])
+        for x in ADR_ALGORITHMS
+        if x in matrices
+        for y in matrices
+        if compared(x, y)
     }
     if not pairs:
         return []

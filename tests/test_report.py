@@ -208,3 +208,15 @@ def test_commits_are_listed_once_each_with_their_run_counts():
         {"git_commit": "b" * 40, "git_dirty": False, "finished_at": "2026-12-14T02:00:00+0000"},
     ]
     assert report.commit_summary(records) == f"{'a' * 12} (1), {'b' * 12} (2, 1 with uncommitted changes)"
+
+
+def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
+    matrices = {
+        name: np.full((2, 2), float(i)) for i, name in enumerate(["adr_upper_bound", "adr_density_ratio", "bc_all"])
+    }
+    pairs = [(x, y) for x, y, _ in report.improvements(matrices, 20, report.interval_engine()[1])]
+    assert pairs == [
+        ("adr_upper_bound", "adr_density_ratio"),
+        ("adr_upper_bound", "bc_all"),
+        ("adr_density_ratio", "bc_all"),
+    ]
