@@ -142,10 +142,16 @@ def git_commit() -> str:
     return _git("rev-parse", "HEAD") or "unknown"
 
 
-def git_dirty() -> bool | None:
-    """Whether tracked files differ from the commit (``None`` when git is not available)."""
-    status = _git("status", "--porcelain", "--untracked-files=no")
-    return None if status is None else bool(status)
+# What a run executes: a change here, uncommitted, makes the recorded commit an incomplete account of the run. The
+# results files are left out on purpose: runs.jsonl is tracked and every finished run appends to it, so a check over
+# the whole tree would call every run but the first of a batch "dirty".
+CODE_PATHS = ("sb3_adr", "benchmarks", "pyproject.toml")
+
+
+def git_changed_code() -> list[str] | None:
+    """The tracked files under :data:`CODE_PATHS` that differ from the commit (``None`` when git is not available)."""
+    changed = _git("diff", "--name-only", "HEAD", "--", *CODE_PATHS)
+    return None if changed is None else sorted(changed.splitlines())
 
 
 def machine() -> dict[str, Any]:

@@ -836,15 +836,30 @@ def _alias_notes(config: Config, records: Records) -> list[str]:
 
 def commit_summary(records: Records) -> str:
     """The commits the runs were made at, in the order they were first used, with how many runs each (and how many
-    of those from a tree with uncommitted changes)."""
+    of those ran code with uncommitted changes).
+
+    Records without ``git_changed_code`` come from before the check was limited to the code: their ``git_dirty``
+    also counted the results file the runs append to, so it is true of nearly every run and is not counted here.
+    """
     runs: dict[str, list[bool]] = {}
+    unchecked = 0
     for record in sorted(records, key=lambda r: r.get("finished_at", "")):
-        runs.setdefault(str(record.get("git_commit", "unknown"))[:12], []).append(bool(record.get("git_dirty")))
+        checked = "git_changed_code" in record
+        unchecked += not checked
+        dirty = checked and bool(record["git_changed_code"])
+        runs.setdefault(str(record.get("git_commit", "unknown"))[:12], []).append(dirty)
     labels = []
     for commit, dirty in runs.items():
-        extra = f", {sum(dirty)} with uncommitted changes" if any(dirty) else ""
+        extra = f", {sum(dirty)} with uncommitted code changes" if any(dirty) else ""
         labels.append(f"{commit} ({len(dirty)}{extra})")
-    return ", ".join(labels)
+    summary = ", ".join(labels)
+    if unchecked:
+        runs_predate = "1 run predates" if unchecked == 1 else f"{unchecked} runs predate"
+        summary += (
+            f" ({runs_predate} the check for uncommitted changes to the code alone: whether their code had any is "
+            "not known)"
+        )
+    return summary
 
 
 def results_markdown(records: Records, config: Config, results_path: Path, out: Path, options) -> str:

@@ -345,6 +345,25 @@ def test_append_survives_a_truncated_last_line(tmp_path):
         assert [r["key"] for r in _bench_io.read_records(path)] == ["a", "c"]
 
 
+def test_uncommitted_code_is_recorded_but_the_appended_results_file_is_not(tmp_path, monkeypatch):
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "repo"
+    for name in ("sb3_adr/adr.py", "results/standard/runs.jsonl", "README.md"):
+        (repo / name).parent.mkdir(parents=True, exist_ok=True)
+        (repo / name).write_text("first\n")
+    git = ["-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
+    monkeypatch.setattr(_bench_io, "REPO_ROOT", repo)
+    assert _bench_io._git("init", "-q") is not None
+    _bench_io._git("add", ".")
+    assert _bench_io._git(*git, "commit", "-qm", "first") is not None
+    (repo / "results/standard/runs.jsonl").write_text("first\n{}\n")  # what every finished run does
+    (repo / "README.md").write_text("docs edited while the runs go on\n")
+    assert _bench_io.git_changed_code() == []
+    (repo / "sb3_adr/adr.py").write_text("changed\n")
+    assert _bench_io.git_changed_code() == ["sb3_adr/adr.py"]
+
+
 # ------------------------------------------------------------------------------------------------ report
 def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run, tmp_path):
     docs = tmp_path / "docs"

@@ -203,11 +203,21 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
 
 def test_commits_are_listed_once_each_with_their_run_counts():
     records = [
-        {"git_commit": "b" * 40, "git_dirty": True, "finished_at": "2026-12-14T01:00:00+0000"},
-        {"git_commit": "a" * 40, "git_dirty": False, "finished_at": "2026-12-13T01:00:00+0000"},
-        {"git_commit": "b" * 40, "git_dirty": False, "finished_at": "2026-12-14T02:00:00+0000"},
+        {"git_commit": "b" * 40, "git_changed_code": ["sb3_adr/adr.py"], "finished_at": "2026-12-14T01:00:00+0000"},
+        {"git_commit": "a" * 40, "git_changed_code": [], "finished_at": "2026-12-13T01:00:00+0000"},
+        {"git_commit": "b" * 40, "git_changed_code": [], "finished_at": "2026-12-14T02:00:00+0000"},
     ]
-    assert report.commit_summary(records) == f"{'a' * 12} (1), {'b' * 12} (2, 1 with uncommitted changes)"
+    assert report.commit_summary(records) == f"{'a' * 12} (1), {'b' * 12} (2, 1 with uncommitted code changes)"
+
+
+def test_old_records_whose_dirty_flag_counted_the_results_file_are_not_called_dirty():
+    records = [
+        {"git_commit": "a" * 40, "git_dirty": True, "finished_at": "2026-12-13T01:00:00+0000"},
+        {"git_commit": "a" * 40, "git_dirty": True, "git_changed_code": [], "finished_at": "2026-12-13T02:00:00+0000"},
+    ]
+    summary = report.commit_summary(records)
+    assert summary.startswith(f"{'a' * 12} (2) (1 run predates the check")
+    assert "uncommitted code changes" not in summary
 
 
 def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
