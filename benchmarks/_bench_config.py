@@ -482,3 +482,42 @@ def make_plan(
                     )
                 )
     return Plan(runs=runs, density_jobs=list(density.values()))
+
+
+def select_plan(
+    config: Config,
+    profile_name: str,
+    *,
+    source: str | None = None,
+    tasks: list[str] | None = None,
+    algorithms: list[str] | None = None,
+    seeds: list[int] | None = None,
+    out_dir: str | Path = "results",
+    command: str = "",
+) -> tuple[Plan, dict[str, str], str]:
+    """The plan of a profile, narrowed by what the caller passes (``None``: the profile's own choice).
+
+    One place for what ``run_all.py --profile P [--source --tasks --algorithms --seeds]`` runs, so that
+    report.py's progress counts the runs run_all.py would make. Returns the plan of the available tasks, the
+    unavailable ones with why ({name: reason}), and the source used. Datasets are not looked for here.
+    """
+    if profile_name not in config.profiles:
+        raise ConfigError(f"Unknown --profile {profile_name!r}; choose from {sorted(config.profiles)}.")
+    profile = config.profiles[profile_name]
+    source = source or profile.source
+    try:
+        selected = select_tasks(config, source, tasks or profile.tasks)
+    except ConfigError as error:
+        if tasks:
+            raise
+        raise ConfigError(
+            f"profile {profile.name!r} runs the task lists {list(profile.tasks)}, which have no task of --source "
+            f"{source!r}: pass --tasks (e.g. 'hopper-*') or a profile made for that source ({error})"
+        ) from error
+    chosen = resolve_algorithms(config, algorithms or profile.algorithms)
+    available = [task for task in selected if not task.unavailable]
+    skipped = {
+        task.name: f"unavailable with --source {source}: {task.unavailable}" for task in selected if task.unavailable
+    }
+    plan = make_plan(available, chosen, list(profile.seeds) if seeds is None else seeds, profile, out_dir, command)
+    return plan, skipped, source

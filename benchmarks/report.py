@@ -34,10 +34,8 @@ from _bench_config import (
     Config,
     ConfigError,
     load_config,
-    make_plan,
-    resolve_algorithms,
     run_key,
-    select_tasks,
+    select_plan,
 )
 from _bench_io import atomic_write_text, machine, read_records
 
@@ -680,10 +678,7 @@ def _group_section(
 def planned_runs(config: Config, profile: str, source: str) -> list[tuple[str, str, int]]:
     """(task, algorithm, seed) of every run the profile's default selection plans on ``source`` (what
     ``run_all.py --profile PROFILE --source SOURCE`` would run), in plan order."""
-    settings = config.profiles[profile]
-    tasks = [task for task in select_tasks(config, source, settings.tasks) if not task.unavailable]
-    algorithms = resolve_algorithms(config, settings.algorithms)
-    plan = make_plan(tasks, algorithms, settings.seeds, settings, "unused")
+    plan, _, _ = select_plan(config, profile, source=source)
     return [(run.task.name, run.algorithm.name, run.seed) for run in plan.runs]
 
 

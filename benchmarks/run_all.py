@@ -38,9 +38,7 @@ from _bench_config import (
     RunJob,
     Task,
     load_config,
-    make_plan,
-    resolve_algorithms,
-    select_tasks,
+    select_plan,
 )
 from _bench_exec import interrupt_message, make_executor, run_plan
 from _bench_io import append_record, atomic_write_text, read_records
@@ -150,26 +148,16 @@ def _command(argv: Sequence[str] | None) -> str:
 
 def plan_from_args(args: argparse.Namespace, config: Config, command: str) -> tuple[Plan, dict[str, str], str]:
     """Every run of the selection whose task is available with the chosen source (datasets not checked yet)."""
-    if args.profile not in config.profiles:
-        raise ConfigError(f"Unknown --profile {args.profile!r}; choose from {sorted(config.profiles)}.")
-    profile = config.profiles[args.profile]
-    source = args.source or profile.source
-    try:
-        tasks = select_tasks(config, source, args.tasks or profile.tasks)
-    except ConfigError as error:
-        if args.tasks:
-            raise
-        raise ConfigError(
-            f"profile {profile.name!r} runs the task lists {list(profile.tasks)}, which have no task of --source "
-            f"{source!r}: pass --tasks (e.g. 'hopper-*') or a profile made for that source ({error})"
-        ) from error
-    algorithms = resolve_algorithms(config, args.algorithms or profile.algorithms)
-    seeds = args.seeds if args.seeds is not None else list(profile.seeds)
-    available = [task for task in tasks if not task.unavailable]
-    skipped = {
-        task.name: f"unavailable with --source {source}: {task.unavailable}" for task in tasks if task.unavailable
-    }
-    return make_plan(available, algorithms, seeds, profile, args.out, command), skipped, source
+    return select_plan(
+        config,
+        args.profile,
+        source=args.source,
+        tasks=args.tasks,
+        algorithms=args.algorithms,
+        seeds=args.seeds,
+        out_dir=args.out,
+        command=command,
+    )
 
 
 def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:

@@ -137,6 +137,16 @@ def test_plan_trains_estimators_once_per_task_seed_and_lambda():
     assert by_name["adr_no_ade"].density.ade_weight == 0.0
 
 
+def test_the_reports_progress_plans_the_runs_run_all_would_run():
+    config = _bench_config.load_config()
+    for profile in ("standard", "paper"):
+        args = run_all.build_parser().parse_args(["--profile", profile, "--source", "local"])
+        plan, _, _ = run_all.plan_from_args(args, config, "")
+        assert report.planned_runs(config, profile, "local") == [
+            (r.task.name, r.algorithm.name, r.seed) for r in plan.runs
+        ]
+
+
 def test_dry_run_of_the_paper_profile_marks_tasks_missing_from_the_official_remote(capsys):
     assert run_all.main(["--profile", "paper", "--source", "minari", "--tasks", "hopper-*", "--dry-run"]) == 0
     out = capsys.readouterr().out
