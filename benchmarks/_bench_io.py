@@ -7,6 +7,7 @@ leave a truncated *last* line: readers skip it, and the next append starts on a 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -152,6 +153,17 @@ def git_changed_code() -> list[str] | None:
     """The tracked files under :data:`CODE_PATHS` that differ from the commit (``None`` when git is not available)."""
     changed = _git("diff", "--name-only", "HEAD", "--", *CODE_PATHS)
     return None if changed is None else sorted(changed.splitlines())
+
+
+@functools.cache
+def code_version() -> tuple[str, tuple[str, ...] | None]:
+    """``(commit, uncommitted code files)`` of the checkout when first called, then the same answer.
+
+    _bench_worker calls it on import, so a record names the code its process loaded rather than what the checkout
+    holds when the run ends: a batch of runs goes on for hours, and the checkout may get new commits meanwhile.
+    """
+    changed = git_changed_code()
+    return git_commit(), None if changed is None else tuple(changed)
 
 
 def machine() -> dict[str, Any]:

@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 from _bench_config import DensityJob, RunGroup, RunJob, Task
-from _bench_io import atomic_write, atomic_write_text, git_changed_code, git_commit, latest_checkpoint, write_checkpoint
+from _bench_io import atomic_write, atomic_write_text, code_version, latest_checkpoint, write_checkpoint
 
+LOADED_CODE = code_version()  # (commit, uncommitted code files) of the code this process runs: see code_version
 ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2 analogue
 
 
@@ -477,7 +478,7 @@ def _record(job: RunJob, state: dict[str, Any], reference, action_sample: dict[s
         info = json.loads(info_path.read_text()) if info_path.exists() else {}
         density_file = str(job.density.path.relative_to(job.out_dir))
         density_info = {"density_file": density_file, "density_wall_s": info.get("wall_s")}
-    changed_code = git_changed_code()
+    commit, changed_code = LOADED_CODE
     record = {
         "task": task.name,
         "algorithm": algorithm.name,
@@ -507,9 +508,9 @@ def _record(job: RunJob, state: dict[str, Any], reference, action_sample: dict[s
         "resumed": state["resumed"],
         **density_info,
         **action_sample,
-        "git_commit": git_commit(),
+        "git_commit": commit,
         "git_dirty": None if changed_code is None else bool(changed_code),
-        "git_changed_code": changed_code,
+        "git_changed_code": None if changed_code is None else list(changed_code),
         "sb3_adr_version": sb3_adr.__version__,
         "command": job.command,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -374,6 +374,14 @@ def test_uncommitted_code_is_recorded_but_the_appended_results_file_is_not(tmp_p
     assert _bench_io.git_changed_code() == ["sb3_adr/adr.py"]
 
 
+def test_a_record_names_the_commit_its_code_was_loaded_at(bench, tmp_path, monkeypatch):
+    loaded_commit, _ = _bench_worker.LOADED_CODE
+    monkeypatch.setattr(_bench_io, "_git", lambda *args: "f" * 40)  # the checkout gets a commit mid-batch
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "bc_demos", "--seeds", "0")) == 0
+    (record,) = _records(tmp_path)
+    assert record["git_commit"] == loaded_commit != "f" * 40
+
+
 # ------------------------------------------------------------------------------------------------ report
 def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run, tmp_path):
     docs = tmp_path / "docs"
