@@ -460,19 +460,30 @@ def plot_aggregates(config: Config, aggregated: dict, improved: list, path: Path
     plt.close(fig)
 
 
+def _actions(out_dir: Path, record: dict[str, Any]) -> Any:
+    """The record's saved actions (``actions_file``, an .npz next to runs.jsonl), or ``None`` where it is missing:
+    run_all.py writes them beside its runs.jsonl, and a copied or committed runs.jsonl comes without them."""
+    path = out_dir / record["actions_file"] if "actions_file" in record else None
+    return np.load(path) if path is not None and path.is_file() else None
+
+
 def _tsne_groups(
     config: Config, out_dir: Path, algorithms: dict[str, Records], n_points: int
 ) -> dict[str, np.ndarray] | None:
-    """Expert actions and the actions of ADR (and BC on D) on the same expert states, for one seed."""
+    """Expert actions and the actions of ADR (and BC on D) on the same expert states, for one seed: the first ADR
+    run whose actions file is there."""
     adr = next((a for a in ADR_ALGORITHMS if a in algorithms), None)
-    if adr is None or "actions_file" not in algorithms[adr][0]:
+    if adr is None:
         return None
-    record = algorithms[adr][0]
-    data = np.load(out_dir / record["actions_file"])
+    found = next(((r, d) for r in algorithms[adr] if (d := _actions(out_dir, r)) is not None), None)
+    if found is None:
+        return None
+    record, data = found
     groups = {"expert (D*)": data["expert_actions"], display_name(adr, config): data["policy_actions"]}
-    bc = next((r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"] and "actions_file" in r), None)
+    same_seed = (r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"])
+    bc = next((d for r in same_seed if (d := _actions(out_dir, r)) is not None), None)
     if bc is not None:
-        groups[display_name("bc_all", config)] = np.load(out_dir / bc["actions_file"])["policy_actions"]
+        groups[display_name("bc_all", config)] = bc["policy_actions"]
     per_group = max(2, min(len(data["expert_actions"]), n_points // len(groups)))
     rng = np.random.default_rng(0)
     index = rng.choice(len(data["expert_actions"]), size=per_group, replace=False)
@@ -655,6 +666,15 @@ def _group_section(
             "same comparison as a number.",
             "",
             f"![actions t-SNE](img/actions_tsne_{stem}.png)",
+            "",
+        ]
+    elif any("actions_file" in r for algorithms in tasks.values() for runs in algorithms.values() for r in runs):
+        lines += [
+            "### Actions on the expert states (the paper's Figure 2 analogue)",
+            "",
+            f"Not drawn: it needs the runs' actions files (`actions/*.npz` beside the runs.jsonl that run_all.py "
+            f"wrote, not committed), and none are in `{out_dir}/actions/`. Run the report on run_all.py's own "
+            "output folder to draw it.",
             "",
         ]
     lines += ["### Per task", ""]
@@ -901,7 +921,10 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description="Write docs/results.md and docs/img/*.png from runs.jsonl.")
+    parser = argparse.ArgumentParser(
+        description="Write docs/results.md and docs/img/*.png from runs.jsonl.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--results", default="results/runs.jsonl", help="the runs.jsonl of run_all.py")
     parser.add_argument("--out", default="docs", help="folder for results.md (figures go to OUT/img/)")
     parser.add_argument("--profile", nargs="+", default=None, help="only these profiles")

@@ -81,7 +81,7 @@ def _missing_ids(task: Task) -> list[str]:
     return [dataset_id for dataset_id in task.dataset_ids if not dataset_exists(dataset_id)]
 
 
-def _make_datasets(task: Task) -> None:
+def _make_datasets(task: Task, progress: bool = True) -> None:
     """Create a task's missing datasets with its task list's maker (embedded / synthetic)."""
     prefix = task.dataset.split("/")[0]
     if task.maker == "embedded":
@@ -90,14 +90,14 @@ def _make_datasets(task: Task) -> None:
         except ImportError as error:
             raise SystemExit(f"sb3_adr.datasets.embedded is unavailable ({error}); cannot make {task.name}") from error
         print(f"making the embedded datasets under {prefix}/ (once; about a minute) ...", flush=True)
-        make_embedded_datasets(prefix=prefix, progress=True)
+        make_embedded_datasets(prefix=prefix, progress=progress)
     elif task.maker == "synthetic":
         try:
             from sb3_adr.datasets.synthetic import make_synthetic_datasets
         except ImportError as error:
             raise SystemExit(f"sb3_adr.datasets.synthetic is unavailable ({error}); cannot make {task.name}") from error
         print(f"making the synthetic {task.env_id} datasets under {prefix}/ ...", flush=True)
-        make_synthetic_datasets(task.env_id, prefix=prefix, progress=True)
+        make_synthetic_datasets(task.env_id, prefix=prefix, progress=progress)
 
 
 def _download(task: Task) -> str | None:
@@ -112,8 +112,9 @@ def _download(task: Task) -> str | None:
     return None
 
 
-def prepare_datasets(tasks: list[Task]) -> tuple[list[Task], dict[str, str]]:
-    """Tasks whose data is there (made on the spot where a maker exists), and why the others are skipped.
+def prepare_datasets(tasks: list[Task], progress: bool = True) -> tuple[list[Task], dict[str, str]]:
+    """Tasks whose data is there (made on the spot where a maker exists, with progress bars if ``progress``), and
+    why the others are skipped.
 
     ``--source minari`` datasets are downloaded here, once, before any worker starts (where the network allows).
     """
@@ -130,7 +131,7 @@ def prepare_datasets(tasks: list[Task]) -> tuple[list[Task], dict[str, str]]:
         missing = _missing_ids(task)
         if missing and task.maker and (task.maker, task.env_id) not in made:
             made.add((task.maker, task.env_id))
-            _make_datasets(task)
+            _make_datasets(task, progress)
             missing = _missing_ids(task)
         if missing:
             hint = (task.hint or "").format(env_id=task.env_id, dataset_id=missing[0])
@@ -268,7 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs_path = out_dir / "runs.jsonl"
     plan, n_finished = drop_finished(plan, read_records(runs_path))
     if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
-        ready, missing = prepare_datasets(list({run.task.name: run.task for run in plan.runs}.values()))
+        tasks = list({run.task.name: run.task for run in plan.runs}.values())
+        ready, missing = prepare_datasets(tasks, progress=not args.no_progress)
         plan, skipped = restrict_plan(plan, ready), {**skipped, **missing}
     plan, no_oracle = drop_unavailable_oracles(plan)
     skipped.update(no_oracle)

@@ -397,6 +397,16 @@ def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run,
         assert (docs / "img" / f"{name}_smoke__tiny.png").stat().st_size > 1000
 
 
+def test_report_on_a_runs_jsonl_without_its_actions_files_says_why_the_figure_is_missing(first_run, tmp_path):
+    shutil.copy(first_run / "runs.jsonl", tmp_path / "runs.jsonl")  # what a fresh clone has: runs.jsonl is committed
+    docs = tmp_path / "docs"
+    args = ["--results", str(tmp_path / "runs.jsonl"), "--out", str(docs), "--reps", "50", "--tsne-points", "90"]
+    assert report.main(args) == 0
+    text = (docs / "results.md").read_text()
+    assert "Not drawn: it needs the runs' actions files" in text and "actions_tsne" not in text
+    assert (docs / "img" / "curves_smoke__tiny.png").is_file()
+
+
 def test_own_stratified_bootstrap_resamples_within_tasks():
     scores = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0]])
     samples = report._stratified_bootstrap([scores], lambda x: np.array([x[:, 0].max(), x[:, 1].min()]), 50, 0)
@@ -419,6 +429,23 @@ def test_ray_backend_on_a_local_instance(bench, tmp_path):
     records = {r["algorithm"]: r for r in _records(tmp_path)}
     assert set(records) == {"adr_upper_bound", "bc_all"}
     assert len(records["adr_upper_bound"]["evaluations"]) == 4
+
+
+@pytest.mark.parametrize("flag", [[], ["--no-progress"]])
+def test_dataset_makers_show_progress_bars_unless_no_progress(bench, tmp_path, monkeypatch, flag):
+    import sb3_adr.datasets.synthetic as synthetic
+
+    calls = []
+    monkeypatch.setattr(synthetic, "make_synthetic_datasets", lambda env_id, **kw: calls.append(kw["progress"]))
+    suite = tmp_path / "made.yaml"
+    suite.write_text(
+        "suite: made\nmaker: synthetic\ndefaults: {domain: adroit, n_demos: 1}\ntasks:\n  door-made:\n"
+        "    env_id: AdroitHandDoor-v1\n"
+        "    made: {dataset: made/door/noisy-v0, demonstrations: made/door/scripted-v0}\n"
+    )
+    args = ["--profile", "smoke", "--source", "made", "--tasks", "door-*", "--suite-file", str(suite), *flag]
+    assert run_all.main([*args, "--algorithms", "bc_all", "--out", str(tmp_path / "out")]) == 0
+    assert calls == [not flag]  # the (stubbed) maker ran once; its datasets are still missing, so the task is skipped
 
 
 @pytest.mark.slow
