@@ -113,6 +113,28 @@ def _add_behavior(subparsers: argparse._SubParsersAction) -> None:
 # ----------------------------------------------------------------------------------------------------------------
 
 
+def _local_dataset_ids() -> set[str]:
+    from sb3_adr.datasets.writer import datasets_root
+
+    root = datasets_root()
+    return {path.parent.relative_to(root).as_posix() for path in root.rglob("data") if path.is_dir()}
+
+
+def _make_and_list(maker: Any, *args: Any, force: bool, **kwargs: Any) -> int:
+    """Run a dataset maker and print the ids it returns, marking those that were there already.
+
+    The makers keep an existing dataset unless ``--force`` (nothing made earlier is overwritten), so options such as
+    ``--size`` do not apply to it: say so rather than print it as if it had just been made.
+    """
+    existing = set() if force else _local_dataset_ids()
+    for kind, dataset_id in maker(*args, force=force, **kwargs).items():
+        kept = (
+            "  (already there: kept as it was; --force remakes it with these options)" if dataset_id in existing else ""
+        )
+        print(f"{kind}: {dataset_id}{kept}")
+    return 0
+
+
 def _cmd_datasets_make(args: argparse.Namespace) -> int:
     from sb3_adr.datasets.make import DATASET_KINDS, make_datasets
 
@@ -123,7 +145,8 @@ def _cmd_datasets_make(args: argparse.Namespace) -> int:
         unknown = sorted(set(only) - set(DATASET_KINDS))
         if unknown:
             raise SystemExit(f"--only: unknown dataset kind(s) {unknown}; choose from {', '.join(DATASET_KINDS)}")
-    ids = make_datasets(
+    return _make_and_list(
+        make_datasets,
         args.env_id,
         args.from_dir,
         size=args.size,
@@ -135,16 +158,14 @@ def _cmd_datasets_make(args: argparse.Namespace) -> int:
         only=only,
         progress=not args.no_progress,
     )
-    for kind, dataset_id in ids.items():
-        print(f"{kind}: {dataset_id}")
-    return 0
 
 
 def _cmd_datasets_embedded(args: argparse.Namespace) -> int:
     from sb3_adr.datasets.embedded import make_embedded_datasets
 
     _set_threads(args.threads)
-    ids = make_embedded_datasets(
+    return _make_and_list(
+        make_embedded_datasets,
         prefix=args.prefix,
         size=args.size,
         seed=args.seed,
@@ -152,15 +173,13 @@ def _cmd_datasets_embedded(args: argparse.Namespace) -> int:
         ref_episodes=args.ref_episodes,
         progress=not args.no_progress,
     )
-    for kind, dataset_id in ids.items():
-        print(f"{kind}: {dataset_id}")
-    return 0
 
 
 def _cmd_datasets_synthetic(args: argparse.Namespace) -> int:
     from sb3_adr.datasets.synthetic import make_synthetic_datasets
 
-    ids = make_synthetic_datasets(
+    return _make_and_list(
+        make_synthetic_datasets,
         args.env_id,
         episodes=args.episodes,
         prefix=args.prefix,
@@ -170,9 +189,6 @@ def _cmd_datasets_synthetic(args: argparse.Namespace) -> int:
         ref_episodes=args.ref_episodes,
         progress=not args.no_progress,
     )
-    for kind, dataset_id in ids.items():
-        print(f"{kind}: {dataset_id}")
-    return 0
 
 
 def _cmd_datasets_list(args: argparse.Namespace) -> int:
@@ -204,6 +220,8 @@ def _add_common_make_args(parser: argparse.ArgumentParser, prefix: str) -> None:
 
 
 def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS
+
     datasets = subparsers.add_parser("datasets", help="make, list and inspect local Minari datasets")
     commands = datasets.add_subparsers(dest="datasets_command", metavar="COMMAND", required=True)
 
@@ -244,8 +262,23 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
         "written under synthetic/<env>/...: NOT the human/cloned D4RL data.",
     )
     synthetic.add_argument("env_id", metavar="ENV_ID", help="AdroitHandDoor-v1 or FrankaKitchen-v1")
-    synthetic.add_argument("--episodes", type=_positive_int, default=None, help="episodes per dataset")
-    synthetic.add_argument("--noise", type=float, default=None, help="std of the Gaussian action noise")
+    per_env = {
+        env_id: (config["name"], config["episodes"], config["noise"]) for env_id, config in SYNTHETIC_ENVS.items()
+    }
+    synthetic.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=None,
+        help="episodes per dataset (default: " + ", ".join(f"{n} {name}" for name, n, _ in per_env.values()) + ")",
+    )
+    synthetic.add_argument(
+        "--noise",
+        type=float,
+        default=None,
+        help="std of the Gaussian action noise (default: "
+        + ", ".join(f"{x} {name}" for name, _, x in per_env.values())
+        + ")",
+    )
     synthetic.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
     _add_common_make_args(synthetic, "synthetic")
     synthetic.set_defaults(func=_cmd_datasets_synthetic)
@@ -265,11 +298,21 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     info.set_defaults(func=_cmd_datasets_info)
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where there is none to show: a required option, or a ``None`` default
+    (whose help text says what it stands for)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.required or action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
     """An argument parser whose ``--help`` shows the defaults; sub-commands are made of the same class."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        kwargs.setdefault("formatter_class", _HelpFormatter)
         super().__init__(*args, **kwargs)
 
 

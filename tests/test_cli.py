@@ -63,6 +63,28 @@ def test_sub_command_help_shows_the_defaults(argv, default, capsys):
     assert default in " ".join(capsys.readouterr().out.split())
 
 
+def test_help_shows_no_default_for_required_options_and_the_real_synthetic_defaults(capsys):
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS
+
+    assert _help_of(["behavior", "train"]) == 0
+    assert "(default: None)" not in capsys.readouterr().out
+    assert _help_of(["datasets", "synthetic"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: None)" not in text
+    for config in SYNTHETIC_ENVS.values():
+        assert f"{config['episodes']} {config['name']}" in text and f"{config['noise']} {config['name']}" in text
+
+
+def test_remaking_existing_datasets_says_they_were_kept(capsys):
+    argv = ["datasets", "embedded", "--ref-episodes", "1", "--no-progress"]  # embedded keeps what exists
+    assert main([*argv, "--size", "2500"]) == 0
+    first = capsys.readouterr().out.splitlines()
+    assert len(first) == 4 and not any("kept" in line for line in first)
+    assert main([*argv, "--size", "3000"]) == 0
+    second = capsys.readouterr().out.splitlines()
+    assert len(second) == 4 and all("already there: kept as it was; --force remakes it" in line for line in second)
+
+
 def test_behavior_train_writes_the_shared_layout(tiny_run):
     records = read_checkpoints(tiny_run)
     assert [record["steps"] for record in records] == [200, 400]
