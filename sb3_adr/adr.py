@@ -272,7 +272,7 @@ class ADR(BaseAlgorithm):
         if isinstance(env, VecEnv) and hasattr(self, "dataset_observation_space"):
             env_obs_space = self.dataset_observation_space  # an attached VecEnv shows the flattened view
         check_action_space(env_act_space, "the env")
-        check_same_spaces(env_obs_space, env_act_space, dataset, "dataset", "the env")
+        check_same_spaces(env_obs_space, env_act_space, dataset, "dataset", "the env", env_id=_env_id(env))
         self.dataset_observation_space = dataset.observation_space
         self._dataset_action_space = dataset.action_space
         suboptimal = load_transitions(dataset, "dataset")
@@ -334,7 +334,17 @@ class ADR(BaseAlgorithm):
             for module in (self.policy, self.expert_density, self.suboptimal_density):
                 module.set_observation_statistics(mean, std)
         if self.density_from is not None and not self.density_trained:
-            self.load_density(self.density_from)
+            self._load_density(self.density_from, f"density_from={self.density_from!r}")
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        """SB3's lookup, with an error that lists what exists (SB3 says only "unknown")."""
+        if policy_name not in self.policy_aliases:
+            raise ValueError(
+                f"Policy {policy_name!r} unknown: ADR has only {sorted(self.policy_aliases)} (or pass the class "
+                "sb3_adr.policies.ADRPolicy). Image and Dict observations are flattened, so there is no CnnPolicy "
+                "or MultiInputPolicy."
+            )
+        return self.policy_aliases[policy_name]
 
     def _new_estimator(self, obs_dim: int, act_dim: int) -> VAE:
         estimator = make_density_estimator(
@@ -726,7 +736,22 @@ class ADR(BaseAlgorithm):
 
     # ---------------------------------------------------------- save / load
     def save(self, path: str | Path, exclude: Any = None, include: Any = None) -> None:
-        """Save to a zip (atomically: a temporary file renamed into place). Nothing in it needs pickle."""
+        """Save to a zip (atomically: a temporary file renamed into place). Nothing in it needs pickle.
+
+        The file always holds the same entries: the policy and its optimizer, the estimators once trained, W,
+        the random-generator state, and the hyperparameters, learning rate, policy kwargs, counters and spaces
+        as JSON. The env, the logger and the data are never saved. So SB3's ``exclude`` / ``include`` have
+        nothing to choose from and are refused unless empty; a policy-only file is ``model.policy.save(path)``.
+        """
+        for name, value in (("exclude", exclude), ("include", include)):
+            names = [value] if isinstance(value, str) else list(value or [])
+            if names:
+                raise ValueError(
+                    f"ADR.save({name}={names}) is not supported: an ADR file always holds the policy and its "
+                    "optimizer, the trained estimators, the density weights W, the RNG state and the JSON "
+                    "hyperparameters (the env, logger and data are never saved). For a policy-only file use "
+                    "model.policy.save(path) and sb3_adr.policies.ADRPolicy.load(path)."
+                )
         serialization.save_model(self, path)
 
     @classmethod
@@ -745,9 +770,21 @@ class ADR(BaseAlgorithm):
         :param path: the zip file (``.zip`` is added when missing)
         :param env: env to attach (optional: not needed to predict)
         :param device: device to load onto
-        :param kwargs: attributes to override after loading (e.g. ``dataset=`` to continue learning elsewhere)
+        :param custom_objects: saved attributes to replace, as in SB3: each value is used instead of the file's,
+            which is then not read (e.g. ``{"learning_rate": 1e-3}``, ``{"batch_size": 256}``). Names the file
+            does not store raise a ``ValueError`` that lists those it does.
+        :param print_system_info: print this machine's system info, then the one saved in the file (older
+            files record only the SB3 and PyTorch versions, which are printed instead)
+        :param force_reset: accepted for SB3 compatibility, no effect: SB3 uses it to reset the env before the
+            next ``learn``, but ADR learns from its datasets and never steps the env while learning
+        :param kwargs: attributes to set after loading, over ``custom_objects`` too (e.g. ``dataset=`` to
+            continue learning elsewhere)
         """
-        return serialization.load_model(cls, path, env=env, device=device, overrides=kwargs)
+        if print_system_info:
+            serialization.print_system_info(path)
+        return serialization.load_model(
+            cls, path, env=env, device=device, overrides=kwargs, custom_objects=custom_objects
+        )
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto"):
         """Load parameters from a dict (``get_parameters``) or from a file saved by ``save``."""
@@ -766,7 +803,11 @@ class ADR(BaseAlgorithm):
 
     def load_density(self, path: str | Path) -> None:
         """Load estimators saved by ``save_density`` (their configuration must match this model)."""
-        serialization.load_density(self, path)
+        self._load_density(path, f"load_density({str(path)!r})")
+
+    def _load_density(self, path: str | Path, label: str) -> None:
+        """Shared by ``density_from=`` and ``load_density``; ``label`` names, in errors, what the user passed."""
+        serialization.load_density(self, path, label)
         self.density_trained = True
         self.density_weights = None
 

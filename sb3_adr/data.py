@@ -8,7 +8,9 @@ observations are flattened the Gymnasium way, and non-finite values are refused 
 
 from __future__ import annotations
 
+import contextlib
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,6 +33,14 @@ DEFAULT_DATASETS: dict[str, tuple[str, str]] = {
     "AdroitHandRelocate-v1": ("D4RL/relocate/human-v2", "D4RL/relocate/human-v2"),
     "FrankaKitchen-v1": ("D4RL/kitchen/mixed-v2", "D4RL/kitchen/mixed-v2"),
 }
+
+
+# Namespaces (the default ``--prefix``) of the datasets that ``sb3-adr datasets embedded / synthetic / make`` write.
+# They exist on no Minari remote: a missing one must be made, and a download attempt would only mislead.
+EMBEDDED_NAMESPACE = "embedded"
+SYNTHETIC_NAMESPACE = "synthetic"
+LOCAL_NAMESPACE = "local"
+LIST_COMMAND = "sb3-adr datasets list"
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -101,10 +111,16 @@ def resolve_dataset(dataset: MinariDataset | str, role: str, download: bool = Tr
         return minari.load_dataset(dataset, download=False)
     except FileNotFoundError:
         pass
+    root = os.environ.get("MINARI_DATASETS_PATH", "~/.minari/datasets")
+    where = f"local datasets live under MINARI_DATASETS_PATH, now {root}"
+    how_to_make = local_dataset_advice(dataset)
+    if how_to_make is not None:  # made by `sb3-adr datasets ...`, on no remote: never try a download
+        raise DatasetNotFoundError(
+            f"`{role}`: Minari dataset {dataset!r} is not available locally ({where}). {how_to_make}"
+        )
     how_to_get = (
         f"Get it with `minari download {dataset}` (needs network and `pip install 'minari[hf]'`), or make a local "
-        "dataset with `sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR` and pass its id (local datasets live under "
-        f"MINARI_DATASETS_PATH, now {os.environ.get('MINARI_DATASETS_PATH', '~/.minari/datasets')})."
+        f"dataset with `sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR` and pass its id ({where})."
     )
     if not download:
         raise DatasetNotFoundError(f"`{role}`: Minari dataset {dataset!r} is not available locally. {how_to_get}")
@@ -116,6 +132,103 @@ def resolve_dataset(dataset: MinariDataset | str, role: str, download: bool = Tr
             f"`{role}`: Minari dataset {dataset!r} is not local and could not be downloaded "
             f"({type(error).__name__}: {str(error)[:200]}). {how_to_get}"
         ) from error
+
+
+def local_dataset_advice(dataset_id: str) -> str | None:
+    """How to make a dataset of a local-only namespace (``embedded/``, ``synthetic/``, ``local/``).
+
+    These ids are written by ``sb3-adr datasets ...`` and exist on no remote, so advising ``minari download`` (or
+    trying it) cannot help: name the command that makes the id, or say that no command makes it (a typo).
+
+    :param dataset_id: a Minari dataset id
+    :return: the advice, or ``None`` for ids of other namespaces (those may be downloadable)
+    """
+    namespace = dataset_id.split("/", 1)[0] if "/" in dataset_id else None
+    makers = {
+        EMBEDDED_NAMESPACE: _embedded_makers,
+        SYNTHETIC_NAMESPACE: _synthetic_makers,
+        LOCAL_NAMESPACE: _local_makers,
+    }
+    if namespace not in makers:
+        return None
+    commands, usage, made = makers[namespace](dataset_id)
+    if dataset_id in commands:
+        return f"{namespace}/ datasets are made locally, never downloaded: make it with {commands[dataset_id]}."
+    return (
+        f"{namespace}/ datasets are made locally, never downloaded, and {dataset_id!r} is not an id that {usage} "
+        f"makes (it makes {made}). Check the id: `{LIST_COMMAND}` shows the local ids."
+    )
+
+
+def _embedded_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
+    """``sb3-adr datasets embedded``: ``embedded/hopper/<kind>-v0`` (returns commands by id, usage, ids made)."""
+    from sb3_adr.datasets.embedded import EMBEDDED_ENV_ID, EMBEDDED_KINDS
+
+    usage = "`sb3-adr datasets embedded`"
+    command = f"{usage} (about a minute, from the {EMBEDDED_ENV_ID} actors shipped with the package)"
+    commands = {f"{EMBEDDED_NAMESPACE}/hopper/{kind}-v0": command for kind in EMBEDDED_KINDS}
+    return commands, usage, f"{EMBEDDED_NAMESPACE}/hopper/{{{','.join(EMBEDDED_KINDS)}}}-v0"
+
+
+def _synthetic_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
+    """``sb3-adr datasets synthetic ENV_ID``: ``synthetic/<door|kitchen>/<kind>-v0``, and TargetReach's two ids."""
+    import inspect
+
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS, make_target_reach_datasets
+
+    commands, made = {}, []
+    for env_id, config in SYNTHETIC_ENVS.items():
+        ids = [f"{SYNTHETIC_NAMESPACE}/{config['name']}/{kind}-v0" for kind in SYNTHETIC_KINDS]
+        commands.update(dict.fromkeys(ids, f"`sb3-adr datasets synthetic {env_id}`"))
+        made.append(f"{SYNTHETIC_NAMESPACE}/{config['name']}/{{{','.join(SYNTHETIC_KINDS)}}}-v0")
+    reach = inspect.signature(make_target_reach_datasets).parameters["prefix"].default
+    reach_command = (
+        '`python -c "from sb3_adr.datasets.synthetic import make_target_reach_datasets; make_target_reach_datasets()"`'
+    )
+    commands.update(dict.fromkeys((f"{reach}/mixed-v0", f"{reach}/expert-v0"), reach_command))
+    made.append(f"{reach}/{{mixed,expert}}-v0")
+    return commands, "`sb3-adr datasets synthetic ENV_ID`", ", ".join(made)
+
+
+def _local_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
+    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``local/<env>/<kind>-v0`` for a registered env."""
+    from sb3_adr.datasets.make import DATASET_KINDS, dataset_ids
+
+    usage = "`sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR`"
+    made = f"{LOCAL_NAMESPACE}/<env>/{{{','.join(DATASET_KINDS)}}}-v0, <env> the lower-case name of a Gymnasium env"
+    parts = dataset_id.split("/")
+    env_id = _env_id_named(parts[1]) if len(parts) == 3 else None
+    if env_id is None:
+        return {}, usage, made + (f"; no registered env is named {parts[1]!r}" if len(parts) == 3 else "")
+    command = (
+        f"`sb3-adr datasets make {env_id} --from BEHAVIOR_DIR` (BEHAVIOR_DIR: an SB3 SAC run made with "
+        f"`sb3-adr behavior train {env_id} --steps N --out BEHAVIOR_DIR`)"
+    )
+    return dict.fromkeys(dataset_ids(env_id, LOCAL_NAMESPACE).values(), command), usage, made
+
+
+def _env_id_named(short_name: str) -> str | None:
+    """The newest registered env id whose dataset name is ``short_name`` (``"hopper"`` -> ``"Hopper-v5"``)."""
+    from sb3_adr.envs import register_robotics_envs
+
+    def newest() -> str | None:
+        matches = [spec for spec in gym.registry.values() if _dataset_name_of(spec.id) == short_name]
+        best = max(matches, key=lambda spec: (spec.namespace is None, spec.version or 0), default=None)
+        return None if best is None else best.id
+
+    if newest() is None:
+        with contextlib.suppress(ImportError):  # Adroit / Kitchen are registered on first use only
+            register_robotics_envs()
+    return newest()
+
+
+def _dataset_name_of(env_id: str) -> str | None:
+    from sb3_adr.datasets.make import env_short_name
+
+    try:
+        return env_short_name(env_id)
+    except ValueError:  # ids such as "MiniGrid-Empty-5x5-v0" have no dataset name
+        return None
 
 
 def flatten_batch(space: spaces.Space, observations) -> np.ndarray:
@@ -183,10 +296,22 @@ def check_same_spaces(
     dataset: MinariDataset,
     role: str,
     reference: str,
+    env_id: str | None = None,
 ) -> None:
-    """Refuse a dataset whose spaces disagree with the env (or with the other dataset)."""
+    """Refuse a dataset whose spaces disagree with the env (or with the other dataset).
+
+    :param observation_space: the observation space of the env (or of the other dataset)
+    :param action_space: its action space
+    :param dataset: the dataset to check
+    :param role: the argument the dataset was given as, for messages
+    :param reference: what the spaces belong to (``"the env"``), for messages
+    :param env_id: the env's id (``env.spec.id``), if known: a dataset recorded on another id is accepted with a
+        warning when the spaces match (another version of an env often has the same spaces but other dynamics)
+    """
     name = dataset_name(dataset)
     if not _same_space(observation_space, dataset.observation_space):
+        if isinstance(observation_space, spaces.Dict) and isinstance(dataset.observation_space, spaces.Dict):
+            raise ValueError(_dict_mismatch_message(observation_space, dataset, role, reference))
         raise ValueError(
             f"`{role}` ({name}) has observation space {dataset.observation_space}, but {reference} has "
             f"{observation_space}. Use a dataset recorded on the same environment (and env version)."
@@ -196,6 +321,73 @@ def check_same_spaces(
             f"`{role}` ({name}) has action space {dataset.action_space}, but {reference} has {action_space}. "
             "Use a dataset recorded on the same environment (and env version)."
         )
+    recorded = _recorded_env_spec(dataset)
+    if env_id is not None and recorded is not None and recorded.id != env_id:
+        warnings.warn(
+            f"`{role}` ({name}) was recorded on {recorded.id}, but {reference} is {env_id}: the spaces match, but "
+            "scores and dynamics may differ between the two. Make the env with the dataset's id "
+            f"(gym.make({recorded.id!r})), or pass env=None to use the dataset's own env.",
+            UserWarning,
+            stacklevel=2,
+        )
+
+
+def _recorded_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | None:
+    """The env spec stored in the dataset's metadata (``None`` when it was recorded without one)."""
+    spec = getattr(dataset, "spec", None)
+    return getattr(spec, "env_spec", None)
+
+
+def _dict_key_differences(expected: spaces.Dict, found: spaces.Dict, prefix: str = "") -> dict[str, list[str]]:
+    """Key paths (``achieved_goal/kettle``) of ``expected`` missing from ``found``, extra in it, or different."""
+    differences: dict[str, list[str]] = {"missing": [], "extra": [], "different": []}
+    for key, subspace in expected.spaces.items():
+        path = f"{prefix}{key}"
+        if key not in found.spaces:
+            differences["missing"].append(path)
+        elif isinstance(subspace, spaces.Dict) and isinstance(found[key], spaces.Dict):
+            for kind, paths in _dict_key_differences(subspace, found[key], f"{path}/").items():
+                differences[kind] += paths
+        elif not _same_space(subspace, found[key]):
+            differences["different"].append(f"{path} ({found[key]} vs {subspace})")
+    differences["extra"] += [f"{prefix}{key}" for key in found.spaces if key not in expected.spaces]
+    return differences
+
+
+def _dict_mismatch_message(observation_space: spaces.Dict, dataset: MinariDataset, role: str, reference: str) -> str:
+    """Name the keys that differ instead of printing two nested Dict spaces of hundreds of characters."""
+    name = dataset_name(dataset)
+    differences = _dict_key_differences(observation_space, dataset.observation_space)
+    parts = []
+    if differences["missing"]:
+        parts.append(f"{reference} has keys that `{role}` lacks: {_listing(differences['missing'])}")
+    if differences["extra"]:
+        parts.append(f"`{role}` has keys that {reference} lacks: {_listing(differences['extra'])}")
+    if differences["different"]:
+        parts.append(f"these keys have other spaces (`{role}` vs {reference}): {_listing(differences['different'])}")
+    if not parts:
+        parts.append("the keys are the same but in another order, which changes the flattened observation")
+    recorded = _recorded_env_spec(dataset)
+    kwargs = ""
+    if recorded is not None:
+        kwargs = f" `{role}` was recorded on {recorded.id} with kwargs {_short(recorded.kwargs or {})}"
+        kwargs += "." if recorded.kwargs else " (the defaults)."
+    return (
+        f"`{role}` ({name}) and {reference} have different Dict observation spaces: {'; '.join(parts)}.{kwargs} "
+        "Env constructor kwargs change the observation keys (for FrankaKitchen, `tasks_to_complete` sets the goal "
+        "keys): make the env with the kwargs the data was recorded with, or pass env=None (the model then takes its "
+        "spaces from the dataset), or use dataset.recover_environment(), which gives an env that matches."
+    )
+
+
+def _listing(items: list[str], limit: int = 8) -> str:
+    shown = ", ".join(items[:limit])
+    return shown if len(items) <= limit else f"{shown} and {len(items) - limit} more"
+
+
+def _short(value, limit: int = 300) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _episode_arrays(episode, observation_space: spaces.Space) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

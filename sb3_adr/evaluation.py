@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from minari import MinariDataset
 from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_adr.data import dataset_name, resolve_dataset
 
 # D4RL reference (random, expert) returns, measured on the old v2 envs (docs/datasets.md).
 D4RL_REFERENCE_SCORES: dict[str, tuple[float, float]] = {
@@ -40,11 +44,24 @@ def env_family(env_id: str) -> str | None:
     return _ENV_FAMILY.get(env_id.split("-v")[0])
 
 
-def reference_scores(source: MinariDataset | str) -> tuple[float, float]:
+def _is_dataset_id(source: str) -> bool:
+    """Whether a string names a Minari dataset (``namespace/name-vN``) rather than a registered env id.
+
+    Env ids may have a namespace too (``"ALE/Pong-v5"``), so a registered env id is never a dataset id.
+    """
+    return "/" in source and re.search(r"-v\d+$", source) is not None and source not in gym.registry
+
+
+def reference_scores(source: MinariDataset | str, download: bool = False) -> tuple[float, float]:
     """(random, expert) reference returns: from the dataset's metadata, else the D4RL table (with a warning).
 
-    :param source: a Minari dataset (its ``ref_min_score`` / ``ref_max_score``) or an env id
+    :param source: a Minari dataset, a dataset id (``"embedded/hopper/medium-v0"``: loaded from the local
+        datasets, for its ``ref_min_score`` / ``ref_max_score``), or an env id (``"Hopper-v5"``: the D4RL table)
+    :param download: for a dataset id that is not local, try Minari's download (off by default: reading two
+        numbers should not start a download of a whole dataset)
     """
+    if isinstance(source, str) and _is_dataset_id(source):
+        source = resolve_dataset(source, "source", download=download)
     env_id = source
     if isinstance(source, MinariDataset):
         metadata = source.storage.metadata
@@ -54,9 +71,15 @@ def reference_scores(source: MinariDataset | str) -> tuple[float, float]:
         env_id = env_spec.id if env_spec is not None else ""
     family = env_family(str(env_id))
     if family is None:
+        what = (
+            f"dataset {dataset_name(source)!r}: its metadata has no ref_min_score / ref_max_score and its env "
+            f"{env_id!r}"
+            if isinstance(source, MinariDataset)
+            else f"{env_id!r}: the env"
+        )
         raise ValueError(
-            f"No reference scores for {env_id!r}: the dataset has no ref_min_score / ref_max_score and the env is "
-            f"not one of D4RL's {sorted(D4RL_REFERENCE_SCORES)}."
+            f"No reference scores for {what} is not one of D4RL's {sorted(D4RL_REFERENCE_SCORES)}. Pass a Minari "
+            "dataset (or its id) whose metadata has ref_min_score and ref_max_score."
         )
     warnings.warn(
         f"Using D4RL's reference scores for {family} {D4RL_REFERENCE_SCORES[family]}, which were measured on older "

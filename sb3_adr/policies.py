@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import IO, Any, TypeVar
 
 import numpy as np
 import torch as th
@@ -21,6 +22,8 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "SiLU": nn.SiLU,
 }
 
+SelfADRPolicy = TypeVar("SelfADRPolicy", bound="ADRPolicy")
+
 
 class ADRPolicy(BasePolicy):
     """Deterministic MLP policy ``pi(s)``: ``net_arch`` hidden layers, tanh scaled to the action bounds.
@@ -32,7 +35,7 @@ class ADRPolicy(BasePolicy):
     :param observation_space: flat Box observation space
     :param action_space: bounded Box action space
     :param lr_schedule: learning-rate schedule (for the optimizer)
-    :param net_arch: hidden layer sizes (public code: [256, 256])
+    :param net_arch: hidden layer sizes, a list (public code: [256, 256]); not SB3's dict form: one network
     :param activation_fn: activation class, or its name in ``ACTIVATIONS``
     :param normalize_observations: normalise observations with D's statistics
     :param optimizer_class: optimizer (Adam)
@@ -61,9 +64,7 @@ class ADRPolicy(BasePolicy):
             if activation_fn not in ACTIVATIONS:
                 raise ValueError(f"Unknown activation_fn={activation_fn!r}: choose one of {sorted(ACTIVATIONS)}.")
             activation_fn = ACTIVATIONS[activation_fn]
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
-        if any(int(width) <= 0 for width in self.net_arch):
-            raise ValueError(f"net_arch={self.net_arch} must contain positive layer sizes.")
+        self.net_arch = _check_net_arch([256, 256] if net_arch is None else net_arch)
         self.activation_fn = activation_fn
         self.normalize_observations = normalize_observations
         obs_dim = int(np.prod(observation_space.shape))
@@ -103,13 +104,55 @@ class ADRPolicy(BasePolicy):
         return self(observation)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
+        """Exactly the arguments ``__init__`` takes, so ``type(policy)(**params)`` rebuilds it (SB3's contract).
+
+        Not SB3's ``normalize_images``: ADR's observations are flat vectors and ``__init__`` has no such argument.
+        The learning-rate schedule is SB3's dummy one: a policy loaded alone is for prediction.
+        """
+        return dict(
+            observation_space=self.observation_space,
+            action_space=self.action_space,
+            lr_schedule=self._dummy_schedule,
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             normalize_observations=self.normalize_observations,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
         )
-        return data
+
+    def save(self, path: str | Path | IO[bytes]) -> None:
+        """Save the parameters and constructor arguments, without pickle (SB3's ``BasePolicy.save`` pickles the
+        arguments, spaces and classes included); written atomically. Load with :meth:`ADRPolicy.load`.
+        """
+        from sb3_adr import serialization  # serialization imports this module
+
+        serialization.save_policy(self, path)
+
+    @classmethod
+    def load(cls: type[SelfADRPolicy], path: str | Path | IO[bytes], device: th.device | str = "auto") -> SelfADRPolicy:
+        """Load a policy saved by :meth:`save`: tensors are read with ``weights_only=True``, classes by name, so
+        no code from the file runs. Its optimizer has SB3's dummy learning rate (0): the policy is for prediction.
+        """
+        from sb3_adr import serialization
+
+        return serialization.load_policy(cls, path, device=device)
+
+
+def _check_net_arch(net_arch: Any) -> list[int]:
+    """A list of positive layer sizes; SB3's ``dict(pi=..., qf=...)`` form has no meaning here (one network)."""
+    if isinstance(net_arch, dict):
+        hint = f" Use net_arch={list(net_arch['pi'])} (your 'pi' list)." if "pi" in net_arch else ""
+        raise ValueError(
+            f"net_arch={net_arch} is a dict, but ADR has one network (the policy): net_arch is a list of hidden "
+            f"layer sizes, e.g. [256, 256].{hint}"
+        )
+    if not isinstance(net_arch, (list, tuple)) or not all(_is_positive_int(width) for width in net_arch):
+        raise ValueError(f"net_arch={net_arch!r} must contain positive layer sizes: a list of ints, e.g. [256, 256].")
+    return [int(width) for width in net_arch]
+
+
+def _is_positive_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value > 0
 
 
 MlpPolicy = ADRPolicy

@@ -4,7 +4,8 @@ SB3's zip format stores some objects (spaces, schedules, classes) with cloudpick
 stranger can run their code. Ours keeps SB3's zip layout (``data`` + one ``.pth`` per module) but ``data`` is
 plain JSON: spaces are rebuilt with Minari's JSON space serialisation, classes by name from allow-lists,
 schedules from their parameters, and tensors are read with ``torch.load(weights_only=True)``. Writes are
-atomic: a temporary file in the same folder, fsynced, then renamed over the target.
+atomic: a temporary file in the same folder, fsynced, then renamed over the target. A policy saved alone
+(``ADRPolicy.save``) is one ``torch.save`` of its state dict and its constructor arguments as a JSON string.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import IO, TYPE_CHECKING, Any
 import stable_baselines3
 import torch as th
 from minari.serialization import deserialize_space, serialize_space
-from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule
+from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule, get_device, get_system_info
 
 from sb3_adr.policies import ACTIVATIONS, ADRPolicy
 
@@ -32,11 +33,14 @@ if TYPE_CHECKING:
 
 MODEL_FORMAT = "sb3-adr-model/1"
 DENSITY_FORMAT = "sb3-adr-density/1"
+POLICY_FORMAT = "sb3-adr-policy/1"
 OPTIMIZERS = {"Adam": th.optim.Adam, "AdamW": th.optim.AdamW, "SGD": th.optim.SGD, "RMSprop": th.optim.RMSprop}
 MODULES = ("policy", "policy.optimizer", "expert_density", "suboptimal_density")
 REQUIRED_MODULES = ("policy", "policy.optimizer")  # the estimators are saved once trained
 GENERATOR_MEMBER = "generator.pth"  # the model's RNG state, so a loaded model continues exactly
 WEIGHTS_MEMBER = "density_weights.pth"  # W for all of D: one importance-sampled draw, kept so learning continues on it
+SYSTEM_INFO_MEMBER = "system_info.txt"  # SB3's: plain text, for ADR.load(print_system_info=True)
+SPACES = ("observation_space", "action_space", "dataset_observation_space")
 HYPERPARAMETERS = (
     "dataset",
     "demonstrations",
@@ -195,6 +199,7 @@ def save_model(model: ADR, path: str | Path) -> None:
             for name, content in members.items():
                 archive.writestr(name, content)
             archive.writestr("_stable_baselines3_version", stable_baselines3.__version__)
+            archive.writestr(SYSTEM_INFO_MEMBER, get_system_info(print_info=False)[1])
 
     atomic_write(path, write)
 
@@ -236,8 +241,6 @@ def read_data(archive: zipfile.ZipFile, name: str) -> dict[str, Any]:
 
 def read_parameters(path: str | Path | IO[bytes], device: th.device | str = "cpu") -> dict[str, Any]:
     """State dicts of every module in a model file, read with ``weights_only=True``."""
-    from stable_baselines3.common.utils import get_device
-
     device = get_device(device)
     archive = _open_archive(path)
     with archive:
@@ -265,11 +268,18 @@ def _load_member(archive: zipfile.ZipFile, member: str, name: str, device: Any) 
 
 
 def load_model(
-    cls: type[ADR], path: str | Path | IO[bytes], env: Any, device: th.device | str, overrides: dict[str, Any]
+    cls: type[ADR],
+    path: str | Path | IO[bytes],
+    env: Any,
+    device: th.device | str,
+    overrides: dict[str, Any],
+    custom_objects: dict[str, Any] | None = None,
 ) -> ADR:
-    """Rebuild a model from plain data and tensors (see module docstring)."""
-    from stable_baselines3.common.utils import get_device
+    """Rebuild a model from plain data and tensors (see module docstring).
 
+    As in SB3, ``custom_objects`` replaces saved attributes as they are read (see ``decode_fields``), and
+    ``overrides`` (``ADR.load``'s keyword arguments) are set afterwards, so they win over both.
+    """
     archive = _open_archive(path)
     with archive:
         data = read_data(archive, str(path))
@@ -279,36 +289,21 @@ def load_model(
         )
         weights = _load_member(archive, WEIGHTS_MEMBER, str(path), "cpu") if WEIGHTS_MEMBER in names else None
     params = read_parameters(path, device=get_device(device))
-    try:
-        spaces = {key: deserialize_space(value) for key, value in data["spaces"].items()}
-        hyperparameters = dict(data["hyperparameters"])
-        learning_rate = decode_schedule(data["learning_rate"])
-        policy_kwargs = decode_policy_kwargs(data["policy_kwargs"])
-    except (KeyError, TypeError, NotImplementedError, ValueError) as error:
-        raise ModelFileError(f"{path} has a malformed 'data' entry ({error}).") from error
+    fields = decode_fields(data, str(path), custom_objects or {})
     model = cls(
         policy="MlpPolicy",
         env=env,
         device=device,
-        learning_rate=learning_rate,
-        policy_kwargs=policy_kwargs,
+        learning_rate=fields["learning_rate"],
+        policy_kwargs=fields["policy_kwargs"],
         _init_setup_model=False,
-        **hyperparameters,
+        **{name: fields[name] for name in data["hyperparameters"]},
     )
-    if env is not None and model.observation_space != spaces["observation_space"]:
-        raise ValueError(
-            f"The env's observation space {model.observation_space} differs from the model's "
-            f"{spaces['observation_space']}: pass the env the model was trained for."
-        )
-    if env is not None and model.action_space != spaces["action_space"]:
-        raise ValueError(
-            f"The env's action space {model.action_space} differs from the model's {spaces['action_space']}."
-        )
-    model.observation_space = spaces["observation_space"]
-    model.action_space = spaces["action_space"]
-    model.dataset_observation_space = spaces["dataset_observation_space"]
-    for name, value in data["state"].items():
-        setattr(model, name, value)
+    _check_env_spaces(model, env, fields)
+    for name in SPACES:
+        setattr(model, name, fields[name])
+    for name in data["state"]:
+        setattr(model, name, fields[name])
     for name, value in overrides.items():
         setattr(model, name, value)
     model._setup_model()
@@ -321,6 +316,84 @@ def load_model(
         except (RuntimeError, TypeError):  # saved on another device type: keep the freshly seeded generator
             warnings.warn("The saved random-generator state is for another device; training continues reseeded.")
     return model
+
+
+def decode_fields(data: dict[str, Any], name: str, custom_objects: dict[str, Any]) -> dict[str, Any]:
+    """Every saved attribute by name (hyperparameters, learning rate, policy kwargs, state, spaces), decoded.
+
+    Those named in ``custom_objects`` are taken from it and never decoded (SB3's semantics, so a file whose entry
+    cannot be read still loads). A name the file does not store is refused: SB3 would ignore it silently.
+    """
+    try:
+        stored = {
+            **data["hyperparameters"],
+            "learning_rate": data["learning_rate"],
+            "policy_kwargs": data["policy_kwargs"],
+            **data["state"],
+            **{key: data["spaces"][key] for key in SPACES},
+        }
+    except (KeyError, TypeError) as error:
+        raise ModelFileError(f"{name} has a malformed 'data' entry ({error!r}).") from error
+    unknown = sorted(set(custom_objects) - set(stored))
+    if unknown:
+        hint = " ADR derives lr_schedule from learning_rate: replace that instead." if "lr_schedule" in unknown else ""
+        raise ValueError(
+            f"custom_objects names {unknown}, which {name} does not store, so there is nothing to replace.{hint} "
+            f"It can replace: {sorted(stored)}. Set other attributes with keyword arguments instead: "
+            "ADR.load(path, attribute=value)."
+        )
+    try:
+        return {
+            key: custom_objects[key] if key in custom_objects else _decode_field(key, value)
+            for key, value in stored.items()
+        }
+    except (KeyError, TypeError, NotImplementedError, ValueError) as error:
+        raise ModelFileError(f"{name} has a malformed 'data' entry ({error}).") from error
+
+
+def _decode_field(key: str, value: Any) -> Any:
+    if key == "learning_rate":
+        return decode_schedule(value)
+    if key == "policy_kwargs":
+        return decode_policy_kwargs(value)
+    if key in SPACES:
+        return deserialize_space(value)
+    return value
+
+
+def _check_env_spaces(model: ADR, env: Any, fields: dict[str, Any]) -> None:
+    if env is not None and model.observation_space != fields["observation_space"]:
+        raise ValueError(
+            f"The env's observation space {model.observation_space} differs from the model's "
+            f"{fields['observation_space']}: pass the env the model was trained for."
+        )
+    if env is not None and model.action_space != fields["action_space"]:
+        raise ValueError(
+            f"The env's action space {model.action_space} differs from the model's {fields['action_space']}."
+        )
+
+
+def print_system_info(path: str | Path | IO[bytes]) -> None:
+    """SB3's ``print_system_info``: this machine's system info, then the one saved in the file.
+
+    Files saved before sb3-adr stored ``system_info.txt`` have only the versions in ``data``: those are printed.
+    The saved text is printed without control characters (a file from a stranger cannot drive the terminal).
+    """
+    print("== CURRENT SYSTEM INFO ==")
+    get_system_info(print_info=True)
+    print("== SAVED MODEL SYSTEM INFO ==")
+    archive = _open_archive(path)
+    with archive:
+        if SYSTEM_INFO_MEMBER in archive.namelist():
+            print(_printable(archive.read(SYSTEM_INFO_MEMBER).decode("utf-8", errors="replace")))
+            return
+        versions = read_data(archive, str(path)).get("versions", {})
+    listed = ", ".join(f"{key} {value}" for key, value in versions.items()) or "none"
+    print(_printable(f"Not stored (saved by an older sb3-adr); the file records only these versions: {listed}\n"))
+
+
+def _printable(text: str) -> str:
+    return "".join(char for char in text if char.isprintable() or char in "\n\t")
 
 
 # ------------------------------------------------------------------ density
@@ -342,24 +415,84 @@ def save_density(model: ADR, path: str | Path) -> None:
     atomic_write(Path(path), lambda file: th.save(payload, file))
 
 
-def load_density(model: ADR, path: str | Path) -> None:
-    """Load estimators saved by ``save_density`` into ``model``; their configuration must match."""
+def load_density(model: ADR, path: str | Path, label: str | None = None) -> None:
+    """Load estimators saved by ``save_density`` into ``model``; their configuration must match.
+
+    :param label: how errors name the input, as the user gave it (``density_from='...'`` by default)
+    """
     path = Path(path)
+    label = label or f"density_from={str(path)!r}"
     if not path.exists():
-        raise FileNotFoundError(f"density_from={str(path)!r}: no such file. Save one with model.save_density(path).")
+        raise FileNotFoundError(f"{label}: no such file. Save one with model.save_density(path).")
     try:
         payload = th.load(path, map_location=model.device, weights_only=True)
     except Exception as error:
-        raise ModelFileError(f"density_from={str(path)!r} is not a readable density file ({error}).") from error
+        raise ModelFileError(f"{label}: not a readable density file ({error}).") from error
     if not isinstance(payload, dict) or payload.get("format") != DENSITY_FORMAT:
-        raise ModelFileError(f"density_from={str(path)!r} was not written by ADR.save_density.")
+        raise ModelFileError(f"{label}: not a density file written by ADR.save_density.")
     for role in ("expert", "suboptimal"):
         module = getattr(model, f"{role}_density")
         saved = payload[f"{role}_config"]
         if saved != module.config():
             raise ValueError(
-                f"density_from={str(path)!r}: its {role} estimator {saved} does not match this model's "
+                f"{label}: its {role} estimator {saved} does not match this model's "
                 f"{module.config()} (density_estimator, density_kwargs and the data's dimensions must agree)."
             )
         module.load_state_dict(payload[f"{role}_density"])
         module.eval()
+
+
+# ------------------------------------------------------------------- policy
+def policy_data(policy: ADRPolicy) -> dict[str, Any]:
+    """The policy's constructor arguments as plain JSON data (spaces as Minari JSON, classes by name)."""
+    params = policy._get_constructor_parameters()
+    del params["lr_schedule"]  # SB3's dummy schedule, given again on load
+    spaces = {key: serialize_space(params.pop(key), to_string=False) for key in ("observation_space", "action_space")}
+    return {
+        "format": POLICY_FORMAT,
+        "spaces": spaces,
+        "kwargs": encode_policy_kwargs(params),
+        "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": th.__version__},
+    }
+
+
+def save_policy(policy: ADRPolicy, path: str | Path | IO[bytes]) -> None:
+    """One ``torch.save`` of the state dict and the JSON constructor arguments: readable with weights_only."""
+    payload = {"data": json.dumps(policy_data(policy)), "state_dict": policy.state_dict()}
+    if hasattr(path, "write"):
+        th.save(payload, path)
+    else:
+        atomic_write(Path(path), lambda file: th.save(payload, file))
+
+
+def load_policy(cls: type[ADRPolicy], path: str | Path | IO[bytes], device: th.device | str = "auto") -> ADRPolicy:
+    """Rebuild a policy saved by ``save_policy`` on ``device``; no code from the file runs."""
+    device = get_device(device)
+    if not hasattr(path, "read") and not Path(path).exists():
+        raise FileNotFoundError(f"No policy file at {path}. Save one with model.policy.save(path).")
+    try:
+        payload = th.load(path, map_location=device, weights_only=True)
+    except Exception as error:  # e.g. a file of SB3's BasePolicy.save, which needs pickle
+        raise ModelFileError(
+            f"{path} cannot be read safely as an ADR policy file ({type(error).__name__}: {str(error)[:300]}). "
+            "ADRPolicy.load reads files of ADRPolicy.save (model.policy.save(path))."
+        ) from error
+    data = _policy_file_data(payload, str(path))
+    try:
+        spaces = {key: deserialize_space(value) for key, value in data["spaces"].items()}
+        policy = cls(lr_schedule=cls._dummy_schedule, **spaces, **decode_policy_kwargs(data["kwargs"]))
+        policy.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, NotImplementedError, ValueError, RuntimeError) as error:
+        raise ModelFileError(f"{path} is a malformed ADR policy file ({error}).") from error
+    return policy.to(device)
+
+
+def _policy_file_data(payload: Any, name: str) -> dict[str, Any]:
+    try:
+        data = json.loads(payload["data"])
+    except (KeyError, TypeError, json.JSONDecodeError) as error:
+        raise ModelFileError(f"{name} is not an ADR policy file: no readable 'data' ({error!r}).") from error
+    if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise ModelFileError(f"{name} is not an ADR policy file (format {found!r}, expected {POLICY_FORMAT!r}).")
+    return data

@@ -339,3 +339,126 @@ def test_bfloat16_estimators_train_and_give_the_float32_weights_closely(hopper_i
     assert th.isfinite(in_bf16).all()
     # the same draws through bfloat16 matmuls: the same weights up to bfloat16's ~3 significant digits
     assert th.corrcoef(th.stack([in_bf16, in_fp32]))[0, 1] > 0.99
+
+
+# ------------------------------------------------------------- SB3's save / load arguments
+def _rewrite_member(source, target, member, content):
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w") as rewritten:
+        for item in original.namelist():
+            if item == member and content is None:
+                continue  # dropped
+            rewritten.writestr(item, content if item == member else original.read(item))
+
+
+def test_load_custom_objects_replace_saved_attributes_and_keyword_arguments_win(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip", custom_objects={"learning_rate": 1e-3, "batch_size": 32})
+    assert loaded.learning_rate == 1e-3 and loaded.lr_schedule(1.0) == pytest.approx(1e-3)
+    assert loaded.batch_size == 32
+    loaded.learn(1, reset_num_timesteps=False)  # the optimizer takes the schedule's rate at each update, as in SB3
+    assert loaded.policy.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    both = ADR.load(tmp_path / "m.zip", custom_objects={"learning_rate": 1e-3}, learning_rate=5e-4)
+    assert both.lr_schedule(1.0) == pytest.approx(5e-4)  # as in SB3: custom_objects when read, kwargs after
+
+
+def test_load_custom_objects_are_not_decoded_and_unknown_names_are_refused(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    data = json.loads(zipfile.ZipFile(tmp_path / "m.zip").read("data"))
+    data["learning_rate"] = {"type": "FromTheFuture"}
+    _rewrite_member(tmp_path / "m.zip", tmp_path / "future.zip", "data", json.dumps(data))
+    with pytest.raises(ValueError, match="Unknown learning-rate schedule"):
+        ADR.load(tmp_path / "future.zip")
+    assert ADR.load(tmp_path / "future.zip", custom_objects={"learning_rate": 3e-4}).lr_schedule(1.0) == 3e-4
+    with pytest.raises(ValueError, match=r"custom_objects names \['lr_schedule'\].*derives lr_schedule from learn"):
+        ADR.load(tmp_path / "m.zip", custom_objects={"lr_schedule": lambda _: 1e-3})
+
+
+def test_load_print_system_info_prints_this_machine_and_the_saved_one(small_model, tmp_path, capsys):
+    small_model.save(tmp_path / "m.zip")
+    ADR.load(tmp_path / "m.zip", print_system_info=True)
+    out = capsys.readouterr().out
+    current, saved = out.split("== SAVED MODEL SYSTEM INFO ==")
+    assert "== CURRENT SYSTEM INFO ==" in current and "- PyTorch:" in current and "- PyTorch:" in saved
+    _rewrite_member(tmp_path / "m.zip", tmp_path / "old.zip", "system_info.txt", None)
+    ADR.load(tmp_path / "old.zip", print_system_info=True)
+    saved = capsys.readouterr().out.split("== SAVED MODEL SYSTEM INFO ==")[1]
+    assert "Not stored" in saved and f"torch {th.__version__}" in saved
+
+
+@pytest.mark.parametrize("argument", ["exclude", "include"])
+def test_save_refuses_exclude_and_include_it_cannot_honour(small_model, tmp_path, argument):
+    with pytest.raises(ValueError, match=rf"ADR.save\({argument}=\['policy'\]\) is not supported.*policy.save"):
+        small_model.save(tmp_path / "m.zip", **{argument: ["policy"]})
+    assert not (tmp_path / "m.zip").exists()
+    small_model.save(tmp_path / "m.zip", **{argument: []})
+    assert ADR.load(tmp_path / "m.zip").num_timesteps == small_model.num_timesteps
+
+
+# ------------------------------------------------------------------ the policy alone
+def test_a_policy_saved_alone_loads_without_pickle_and_predicts_the_same(small_model, tmp_path):
+    from sb3_adr.policies import ADRPolicy
+
+    small_model.policy.save(tmp_path / "policy.pt")
+    loaded = ADRPolicy.load(tmp_path / "policy.pt", device="cpu")
+    obs = np.random.default_rng(0).normal(size=(6, 11)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], small_model.policy.predict(obs)[0])
+    th.load(tmp_path / "policy.pt", weights_only=True)  # what load reads: nothing that needs pickle
+    rebuilt = ADRPolicy(**small_model.policy._get_constructor_parameters())  # SB3's contract
+    assert rebuilt.net_arch == small_model.policy.net_arch
+
+
+def test_a_policy_keeps_its_architecture_and_refuses_pickled_files(tmp_path):
+    from gymnasium import spaces
+
+    from sb3_adr.policies import ADRPolicy
+    from sb3_adr.serialization import ModelFileError
+
+    box = spaces.Box(-2.0, 2.0, (2,), np.float32)
+    policy = ADRPolicy(spaces.Box(-np.inf, np.inf, (5,)), box, lambda _: 1e-3, net_arch=[8], activation_fn=th.nn.Tanh)
+    policy.set_observation_statistics(np.arange(5.0), np.full(5, 3.0))
+    policy.save(tmp_path / "p.pt")
+    loaded = ADRPolicy.load(tmp_path / "p.pt")
+    assert loaded.net_arch == [8] and loaded.activation_fn is th.nn.Tanh and loaded.action_space == box
+    obs = np.random.default_rng(1).normal(size=(3, 5)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
+    marker = tmp_path / "pwned"
+    th.save({"data": _OpensAFile(marker), "state_dict": policy.state_dict()}, tmp_path / "evil.pt")
+    with pytest.raises(ModelFileError, match="cannot be read safely as an ADR policy file"):
+        ADRPolicy.load(tmp_path / "evil.pt")
+    assert not marker.exists()
+
+
+class _OpensAFile:
+    """Unpickling this runs code: it creates the marker file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+# ------------------------------------------------------------------- errors that say what to do
+def test_an_unknown_policy_name_lists_the_policies_there_are(hopper_ids):
+    with pytest.raises(ValueError, match=r"Policy 'CnnPolicy' unknown: ADR has only \['MlpPolicy'\]"):
+        ADR("CnnPolicy", "Hopper-v5", dataset=hopper_ids[0], demonstrations=hopper_ids[1], **SMALL)
+
+
+def test_a_dict_net_arch_is_refused_with_the_list_to_use(hopper_ids):
+    with pytest.raises(ValueError, match=r"ADR has one network \(the policy\).*Use net_arch=\[32, 32\]"):
+        make(hopper_ids, policy_kwargs={"net_arch": {"pi": [32, 32], "qf": [32]}})
+
+
+def test_load_density_errors_name_load_density(small_model, tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"^load_density\('.*missing.pt'\): no such file"):
+        small_model.load_density(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    with pytest.raises(ValueError, match=r"^load_density\('.*junk.pt'\): not a readable density file"):
+        small_model.load_density(tmp_path / "junk.pt")
+
+
+def test_an_env_of_another_version_than_the_datasets_warns(hopper_ids):
+    env = gym.make("Hopper-v4")  # same spaces as the Hopper-v5 data: accepted, with a warning
+    with pytest.warns(UserWarning, match=r"recorded on Hopper-v5, but the env is Hopper-v4"):
+        ADR("MlpPolicy", env, dataset=hopper_ids[0], demonstrations=hopper_ids[1], n_demos=2, density_steps=1)
+    env.close()

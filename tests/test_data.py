@@ -209,3 +209,187 @@ def test_density_ratio_weight_invariants(values, temperature):
 def test_action_spaces_must_be_bounded_boxes(space, match):
     with pytest.raises(ValueError, match=match):
         check_action_space(space, "the env")
+
+
+# ------------------------------------------------------------------ ids that only `sb3-adr datasets` makes
+
+
+@pytest.fixture
+def empty_minari_root(tmp_path, monkeypatch):
+    """An empty MINARI_DATASETS_PATH in which any download attempt fails the test."""
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("a local-only dataset id must not be downloaded")
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    monkeypatch.setattr(minari, "download_dataset", no_download)
+    return tmp_path
+
+
+@pytest.mark.parametrize("download", [True, False])
+@pytest.mark.parametrize(
+    "dataset_id, command",
+    [
+        ("embedded/hopper/medium-v0", "`sb3-adr datasets embedded`"),
+        ("embedded/hopper/medium-expert-v0", "`sb3-adr datasets embedded`"),
+        ("synthetic/kitchen/noisy-v0", "`sb3-adr datasets synthetic FrankaKitchen-v1`"),
+        ("synthetic/door/scripted-v0", "`sb3-adr datasets synthetic AdroitHandDoor-v1`"),
+        ("synthetic/reach/expert-v0", "make_target_reach_datasets()"),
+        ("local/hopper/medium-replay-v0", "`sb3-adr datasets make Hopper-v5 --from BEHAVIOR_DIR`"),
+        ("local/walker2d/expert-v0", "`sb3-adr datasets make Walker2d-v5 --from BEHAVIOR_DIR`"),
+    ],
+)
+def test_missing_local_only_dataset_names_the_command_that_makes_it(empty_minari_root, dataset_id, command, download):
+    with pytest.raises(DatasetNotFoundError) as error:
+        resolve_dataset(dataset_id, "dataset", download=download)
+    message = str(error.value)
+    assert dataset_id in message and command in message and "made locally, never downloaded" in message
+    assert "minari download" not in message and "could not be downloaded" not in message
+    assert str(empty_minari_root) in message
+
+
+@pytest.mark.parametrize(
+    "dataset_id, made",
+    [
+        ("embedded/hoper/medium-v0", "embedded/hopper/{random,medium,expert,medium-expert}-v0"),
+        ("embedded/hopper/medium-replay-v0", "`sb3-adr datasets embedded` makes"),
+        ("synthetic/kitchen/expert-v0", "synthetic/kitchen/{scripted,noisy,random}-v0"),
+        ("local/hoper/medium-v0", "no registered env is named 'hoper'"),
+        ("local/hopper/medium-v1", "local/<env>/{random,medium,medium-replay,medium-expert,expert}-v0"),
+    ],
+)
+def test_mistyped_local_only_id_says_no_command_makes_it(empty_minari_root, dataset_id, made):
+    with pytest.raises(DatasetNotFoundError) as error:
+        resolve_dataset(dataset_id, "demonstrations")
+    message = str(error.value)
+    assert f"{dataset_id!r} is not an id that" in message and made in message
+    assert "`sb3-adr datasets list`" in message and "minari download" not in message
+
+
+def test_local_only_namespaces_are_the_defaults_of_the_commands_that_make_them():
+    import inspect
+
+    from sb3_adr import data
+    from sb3_adr.cli import build_parser
+    from sb3_adr.datasets.embedded import make_embedded_datasets
+    from sb3_adr.datasets.make import make_datasets
+    from sb3_adr.datasets.synthetic import make_synthetic_datasets, make_target_reach_datasets
+
+    parser = build_parser()
+    commands = {
+        data.EMBEDDED_NAMESPACE: (["datasets", "embedded"], make_embedded_datasets),
+        data.SYNTHETIC_NAMESPACE: (["datasets", "synthetic", "FrankaKitchen-v1"], make_synthetic_datasets),
+        data.LOCAL_NAMESPACE: (["datasets", "make", "Hopper-v5", "--from", "run"], make_datasets),
+    }
+    for namespace, (argv, maker) in commands.items():
+        assert parser.parse_args(argv).prefix == namespace
+        assert inspect.signature(maker).parameters["prefix"].default == namespace
+    reach = inspect.signature(make_target_reach_datasets).parameters["prefix"].default
+    assert reach.split("/")[0] == data.SYNTHETIC_NAMESPACE
+    assert parser.parse_args(data.LIST_COMMAND.split()[1:]).func.__name__ == "_cmd_datasets_list"
+
+
+# ------------------------------------------------------------------ Dict observation spaces that disagree
+
+
+def _goal_space(tasks):
+    return spaces.Dict({task: spaces.Box(-np.inf, np.inf, (2,)) for task in tasks})
+
+
+def _kitchen_like(tasks):
+    return spaces.Dict(
+        {
+            "achieved_goal": _goal_space(tasks),
+            "desired_goal": _goal_space(tasks),
+            "observation": spaces.Box(-1, 1, (5,)),
+        }
+    )
+
+
+class _FakeDataset:
+    """What check_same_spaces reads of a MinariDataset."""
+
+    def __init__(self, observation_space, action_space, env_spec=None, dataset_id="test/fake/data-v0"):
+        from types import SimpleNamespace
+
+        self.observation_space, self.action_space = observation_space, action_space
+        self.spec = SimpleNamespace(dataset_id=dataset_id, env_spec=env_spec)
+
+
+def test_dict_space_mismatch_names_the_missing_and_extra_keys_recursively():
+    from sb3_adr.data import check_same_spaces
+
+    action = spaces.Box(-1, 1, (2,))
+    env_space = _kitchen_like(["kettle", "microwave", "bottom burner"])
+    data_space = _kitchen_like(["kettle", "microwave", "light switch"])
+    with pytest.raises(ValueError) as error:
+        check_same_spaces(env_space, action, _FakeDataset(data_space, action), "dataset", "the env")
+    message = str(error.value)
+    assert "the env has keys that `dataset` lacks: achieved_goal/bottom burner, desired_goal/bottom burner" in message
+    assert "`dataset` has keys that the env lacks: achieved_goal/light switch, desired_goal/light switch" in message
+    assert "tasks_to_complete" in message and "env=None" in message and "recover_environment()" in message
+    assert "Box(-inf, inf" not in message, "the whole spaces are not printed"
+
+
+def test_dict_space_mismatch_names_keys_whose_spaces_differ():
+    from sb3_adr.data import check_same_spaces
+
+    action = spaces.Box(-1, 1, (2,))
+    env_space = spaces.Dict({"goal": spaces.Dict({"a": spaces.Box(-1, 1, (2,))}), "obs": spaces.Box(-1, 1, (3,))})
+    data_space = spaces.Dict({"goal": spaces.Dict({"a": spaces.Box(-1, 1, (4,))}), "obs": spaces.Box(-1, 1, (3,))})
+    with pytest.raises(ValueError, match=r"these keys have other spaces \(`dataset` vs the env\): goal/a \(Box"):
+        check_same_spaces(env_space, action, _FakeDataset(data_space, action), "dataset", "the env")
+
+
+def test_box_space_mismatch_keeps_printing_both_spaces():
+    from sb3_adr.data import check_same_spaces
+
+    action = spaces.Box(-1, 1, (2,))
+    dataset = _FakeDataset(spaces.Box(-1, 1, (4,)), action)
+    with pytest.raises(ValueError, match=r"has observation space Box\(-1.0, 1.0, \(4,\), float32\), but the env has"):
+        check_same_spaces(spaces.Box(-1, 1, (3,)), action, dataset, "dataset", "the env")
+
+
+def test_kitchen_data_against_an_env_with_other_tasks_names_the_task_keys(kitchen_id):
+    from sb3_adr.data import check_same_spaces
+    from sb3_adr.envs import make_env
+
+    dataset = minari.load_dataset(kitchen_id)  # the default 7 tasks
+    env = make_env("FrankaKitchen-v1", tasks_to_complete=["microwave", "kettle", "light switch", "slide cabinet"])
+    with pytest.raises(ValueError) as error:
+        check_same_spaces(env.observation_space, env.action_space, dataset, "dataset", "the env")
+    message = str(error.value)
+    assert "`dataset` has keys that the env lacks: achieved_goal/bottom burner, achieved_goal/hinge cabinet" in message
+    assert (
+        "desired_goal/top burner" in message and "recorded on FrankaKitchen-v1 with kwargs {} (the defaults)" in message
+    )
+    assert "tasks_to_complete" in message and "env=None" in message and len(message) < 1200
+    env.close()
+
+
+# ------------------------------------------------------------------ data recorded on another env id
+
+
+def test_dataset_recorded_on_another_env_version_warns(hopper_ids):
+    from sb3_adr.data import check_same_spaces
+
+    dataset = minari.load_dataset(hopper_ids[0])  # recorded on Hopper-v5
+    env = gym.make("Hopper-v4")
+    with pytest.warns(UserWarning, match=r"recorded on Hopper-v5, but the env is Hopper-v4.*scores and dynamics"):
+        check_same_spaces(env.observation_space, env.action_space, dataset, "dataset", "the env", env_id=env.spec.id)
+    env.close()
+
+
+def test_no_env_version_warning_without_both_ids(hopper_ids):
+    import warnings
+
+    from sb3_adr.data import check_same_spaces
+
+    dataset = minari.load_dataset(hopper_ids[0])
+    obs, act = dataset.observation_space, dataset.action_space
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_same_spaces(obs, act, dataset, "dataset", "the env", env_id="Hopper-v5")  # the same id
+        check_same_spaces(obs, act, dataset, "dataset", "the env", env_id=None)  # an env without a spec
+        check_same_spaces(obs, act, dataset, "dataset", "the env")  # the callers that know no env id
+        check_same_spaces(obs, act, _FakeDataset(obs, act, env_spec=None), "dataset", "the env", env_id="Hopper-v4")

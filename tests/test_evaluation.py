@@ -44,3 +44,24 @@ def test_env_families():
 def test_kitchen_task_count_counts_distinct_tasks():
     infos = [{"step_task_completions": ["microwave"]}, {"episode_task_completions": ["microwave", "kettle"]}, {}]
     assert kitchen_tasks_completed(infos) == 2
+
+
+def test_reference_scores_accept_a_local_dataset_id(hopper_ids):
+    assert reference_scores(hopper_ids[0]) == (-20.0, 3234.0)
+    assert reference_scores("Hopper-v5") == D4RL_REFERENCE_SCORES["hopper"]  # an env id is still an env id
+
+
+def test_reference_scores_of_a_missing_dataset_id_say_it_is_not_local(tmp_path, monkeypatch):
+    from sb3_adr.data import DatasetNotFoundError
+
+    def no_download(*args, **kwargs):
+        raise AssertionError("reference_scores must not download unless asked")
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    monkeypatch.setattr(minari, "download_dataset", no_download)
+    with pytest.raises(
+        DatasetNotFoundError, match=r"'embedded/hopper/medium-v0' is not available locally.*datasets em"
+    ):
+        reference_scores("embedded/hopper/medium-v0")
+    with pytest.raises(DatasetNotFoundError, match=r"'mujoco/hopper/nothing-v0' is not available locally"):
+        reference_scores("mujoco/hopper/nothing-v0")
