@@ -39,6 +39,8 @@ from _bench_config import (
 )
 from _bench_io import atomic_write_text, machine, read_records
 
+from sb3_adr.cli import DefaultsHelpFormatter
+
 ADR_ALGORITHMS = ("adr_upper_bound", "adr_density_ratio")  # compared with every other algorithm
 MAX_LABEL = "max over training (paper's protocol)"
 Records = list[dict[str, Any]]
@@ -467,6 +469,18 @@ def _actions(out_dir: Path, record: dict[str, Any]) -> Any:
     return np.load(path) if path is not None and path.is_file() else None
 
 
+def _first_actions(out_dir: Path, records: Records) -> tuple[dict[str, Any], Any] | None:
+    """The first record whose actions file is there, with its actions."""
+    return next(((r, actions) for r in records if (actions := _actions(out_dir, r)) is not None), None)
+
+
+def _adr_actions_files_missing(out_dir: Path, tasks: dict[str, dict[str, Records]]) -> bool:
+    """Whether the t-SNE figure is missing for want of files: ADR runs that name an actions file, none there."""
+    adr_runs = [r for algorithms in tasks.values() for a in ADR_ALGORITHMS for r in algorithms.get(a, [])]
+    named = [r for r in adr_runs if "actions_file" in r]
+    return bool(named) and _first_actions(out_dir, named) is None
+
+
 def _tsne_groups(
     config: Config, out_dir: Path, algorithms: dict[str, Records], n_points: int
 ) -> dict[str, np.ndarray] | None:
@@ -475,15 +489,14 @@ def _tsne_groups(
     adr = next((a for a in ADR_ALGORITHMS if a in algorithms), None)
     if adr is None:
         return None
-    found = next(((r, d) for r in algorithms[adr] if (d := _actions(out_dir, r)) is not None), None)
+    found = _first_actions(out_dir, algorithms[adr])
     if found is None:
         return None
     record, data = found
     groups = {"expert (D*)": data["expert_actions"], display_name(adr, config): data["policy_actions"]}
-    same_seed = (r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"])
-    bc = next((d for r in same_seed if (d := _actions(out_dir, r)) is not None), None)
+    bc = _first_actions(out_dir, [r for r in algorithms.get("bc_all", []) if r["seed"] == record["seed"]])
     if bc is not None:
-        groups[display_name("bc_all", config)] = bc["policy_actions"]
+        groups[display_name("bc_all", config)] = bc[1]["policy_actions"]
     per_group = max(2, min(len(data["expert_actions"]), n_points // len(groups)))
     rng = np.random.default_rng(0)
     index = rng.choice(len(data["expert_actions"]), size=per_group, replace=False)
@@ -668,7 +681,7 @@ def _group_section(
             f"![actions t-SNE](img/actions_tsne_{stem}.png)",
             "",
         ]
-    elif any("actions_file" in r for algorithms in tasks.values() for runs in algorithms.values() for r in runs):
+    elif _adr_actions_files_missing(out_dir, tasks):
         lines += [
             "### Actions on the expert states (the paper's Figure 2 analogue)",
             "",
@@ -923,7 +936,7 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description="Write docs/results.md and docs/img/*.png from runs.jsonl.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     parser.add_argument("--results", default="results/runs.jsonl", help="the runs.jsonl of run_all.py")
     parser.add_argument("--out", default="docs", help="folder for results.md (figures go to OUT/img/)")

@@ -298,7 +298,7 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     info.set_defaults(func=_cmd_datasets_info)
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows each option's default, except where there is none to show: a required option, or a ``None`` default
     (whose help text says what it stands for)."""
 
@@ -312,7 +312,7 @@ class _Parser(argparse.ArgumentParser):
     """An argument parser whose ``--help`` shows the defaults; sub-commands are made of the same class."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        kwargs.setdefault("formatter_class", _HelpFormatter)
+        kwargs.setdefault("formatter_class", DefaultsHelpFormatter)
         super().__init__(*args, **kwargs)
 
 

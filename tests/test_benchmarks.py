@@ -407,6 +407,24 @@ def test_report_on_a_runs_jsonl_without_its_actions_files_says_why_the_figure_is
     assert (docs / "img" / "curves_smoke__tiny.png").is_file()
 
 
+def test_report_without_adr_runs_draws_no_t_sne_and_claims_no_missing_files(first_run, tmp_path):
+    bc_only = [r for r in _records(first_run) if r["algorithm"] == "bc_all"]
+    for record in bc_only:
+        _bench_io.append_record(tmp_path / "runs.jsonl", record)
+    shutil.copytree(first_run / "actions", tmp_path / "actions")  # the files are there: BC runs write them too
+    args = ["--results", str(tmp_path / "runs.jsonl"), "--out", str(tmp_path / "docs"), "--reps", "50"]
+    assert report.main(args) == 0
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "Not drawn" not in text and "Figure 2 analogue" not in text
+
+
+def test_report_help_shows_defaults_but_not_none(capsys):
+    with pytest.raises(SystemExit):
+        report.build_parser().parse_args(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "(default: docs)" in text and "(default: None)" not in text
+
+
 def test_own_stratified_bootstrap_resamples_within_tasks():
     scores = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0]])
     samples = report._stratified_bootstrap([scores], lambda x: np.array([x[:, 0].max(), x[:, 1].min()]), 50, 0)
