@@ -9,9 +9,12 @@ observations are flattened the Gymnasium way, and non-finite values are refused 
 from __future__ import annotations
 
 import contextlib
+import functools
+import io
 import os
+import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -41,6 +44,8 @@ EMBEDDED_NAMESPACE = "embedded"
 SYNTHETIC_NAMESPACE = "synthetic"
 LOCAL_NAMESPACE = "local"
 LIST_COMMAND = "sb3-adr datasets list"
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep  # sb3_adr/, for warnings' stacklevel
+_TARGET_REACH_KINDS = ("mixed", "expert")  # make_target_reach_datasets writes <prefix>/{mixed,expert}-v0
 
 
 class DatasetNotFoundError(FileNotFoundError):
@@ -138,73 +143,161 @@ def local_dataset_advice(dataset_id: str) -> str | None:
     """How to make a dataset of a local-only namespace (``embedded/``, ``synthetic/``, ``local/``).
 
     These ids are written by ``sb3-adr datasets ...`` and exist on no remote, so advising ``minari download`` (or
-    trying it) cannot help: name the command that makes the id, or say that no command makes it (a typo).
+    trying it) cannot help: name the command that makes the id, or say that no command makes it (a typo). The
+    commands' ``--prefix`` may have several parts (``local/mine``), so an id reads ``<prefix>/<env>/<kind>-vN``.
 
     :param dataset_id: a Minari dataset id
     :return: the advice, or ``None`` for ids of other namespaces (those may be downloadable)
     """
-    namespace = dataset_id.split("/", 1)[0] if "/" in dataset_id else None
-    makers = {
-        EMBEDDED_NAMESPACE: _embedded_makers,
-        SYNTHETIC_NAMESPACE: _synthetic_makers,
-        LOCAL_NAMESPACE: _local_makers,
-    }
-    if namespace not in makers:
+    namespace, *rest = dataset_id.split("/")
+    if not rest or namespace not in (EMBEDDED_NAMESPACE, SYNTHETIC_NAMESPACE, LOCAL_NAMESPACE):
         return None
-    commands, usage, made = makers[namespace](dataset_id)
-    if dataset_id in commands:
-        return f"{namespace}/ datasets are made locally, never downloaded: make it with {commands[dataset_id]}."
+    prefix = "/".join([namespace, *rest[:-2]])
+    name = rest[-2] if len(rest) > 1 else None
+    usage, made, ways_to_make = _local_only_makers(name)[namespace]
+    ways = ways_to_make(prefix)
+    if dataset_id in ways:
+        return f"{namespace}/ datasets are made locally, never downloaded: {ways[dataset_id]}."
+    made = made.replace("<prefix>", prefix)
+    if name is not None and not ways:  # only `datasets make` depends on the env name: it is no registered env
+        made += f"; no registered env is named {name!r}"
     return (
-        f"{namespace}/ datasets are made locally, never downloaded, and {dataset_id!r} is not an id that {usage} "
-        f"makes (it makes {made}). Check the id: `{LIST_COMMAND}` shows the local ids."
+        f"{namespace}/ datasets are made locally, never downloaded, and {dataset_id!r} is not an id that "
+        f"`{usage}{_prefix_option(prefix, namespace)}` makes (it makes {made}). Check the id: `{LIST_COMMAND}` shows "
+        "the local ids."
     )
 
 
-def _embedded_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
-    """``sb3-adr datasets embedded``: ``embedded/hopper/<kind>-v0`` (returns commands by id, usage, ids made)."""
+def _local_only_makers(env_name: str | None) -> dict[str, tuple[str, str, Callable[[str], dict[str, str]]]]:
+    """``{namespace: (usage, ids it makes under <prefix>, ways(prefix) -> {id: how to make it})}``.
+
+    :param env_name: the ``<env>`` part of the id: ``datasets make`` makes ids for the env of that name only
+    """
+    from sb3_adr.datasets.embedded import EMBEDDED_KINDS
+    from sb3_adr.datasets.make import DATASET_KINDS
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS
+
+    synthetic = [_id_pattern(f"<prefix>/{config['name']}", SYNTHETIC_KINDS) for config in SYNTHETIC_ENVS.values()]
+    synthetic.append(_id_pattern(_target_reach_prefix("<prefix>"), _TARGET_REACH_KINDS))
+    local = _id_pattern("<prefix>/<env>", DATASET_KINDS) + ", <env> the lower-case name of a Gymnasium env"
+    return {
+        EMBEDDED_NAMESPACE: ("sb3-adr datasets embedded", _id_pattern("<prefix>/hopper", EMBEDDED_KINDS), _embedded),
+        SYNTHETIC_NAMESPACE: ("sb3-adr datasets synthetic ENV_ID", ", ".join(synthetic), _synthetic),
+        LOCAL_NAMESPACE: (
+            "sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR",
+            local,
+            functools.partial(_made_from_a_behavior_run, env_name=env_name),
+        ),
+    }
+
+
+def _embedded(prefix: str) -> dict[str, str]:
+    """``sb3-adr datasets embedded``: ``<prefix>/hopper/<kind>-v0``."""
     from sb3_adr.datasets.embedded import EMBEDDED_ENV_ID, EMBEDDED_KINDS
 
-    usage = "`sb3-adr datasets embedded`"
-    command = f"{usage} (about a minute, from the {EMBEDDED_ENV_ID} actors shipped with the package)"
-    commands = {f"{EMBEDDED_NAMESPACE}/hopper/{kind}-v0": command for kind in EMBEDDED_KINDS}
-    return commands, usage, f"{EMBEDDED_NAMESPACE}/hopper/{{{','.join(EMBEDDED_KINDS)}}}-v0"
+    command = f"`sb3-adr datasets embedded{_prefix_option(prefix, EMBEDDED_NAMESPACE)}`"
+    how = f"make it with {command} (about a minute, from the {EMBEDDED_ENV_ID} actors shipped with the package)"
+    return dict.fromkeys((f"{prefix}/hopper/{kind}-v0" for kind in EMBEDDED_KINDS), how)
 
 
-def _synthetic_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
-    """``sb3-adr datasets synthetic ENV_ID``: ``synthetic/<door|kitchen>/<kind>-v0``, and TargetReach's two ids."""
-    import inspect
+def _synthetic(prefix: str) -> dict[str, str]:
+    """``sb3-adr datasets synthetic ENV_ID``: ``<prefix>/<door|kitchen>/<kind>-v0``, and TargetReach's two ids."""
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS, TARGET_REACH_PREFIX
 
-    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS, make_target_reach_datasets
-
-    commands, made = {}, []
+    ways = {}
     for env_id, config in SYNTHETIC_ENVS.items():
-        ids = [f"{SYNTHETIC_NAMESPACE}/{config['name']}/{kind}-v0" for kind in SYNTHETIC_KINDS]
-        commands.update(dict.fromkeys(ids, f"`sb3-adr datasets synthetic {env_id}`"))
-        made.append(f"{SYNTHETIC_NAMESPACE}/{config['name']}/{{{','.join(SYNTHETIC_KINDS)}}}-v0")
-    reach = inspect.signature(make_target_reach_datasets).parameters["prefix"].default
-    reach_command = (
-        '`python -c "from sb3_adr.datasets.synthetic import make_target_reach_datasets; make_target_reach_datasets()"`'
-    )
-    commands.update(dict.fromkeys((f"{reach}/mixed-v0", f"{reach}/expert-v0"), reach_command))
-    made.append(f"{reach}/{{mixed,expert}}-v0")
-    return commands, "`sb3-adr datasets synthetic ENV_ID`", ", ".join(made)
+        how = f"make it with `sb3-adr datasets synthetic {env_id}{_prefix_option(prefix, SYNTHETIC_NAMESPACE)}`"
+        ways.update(dict.fromkeys((f"{prefix}/{config['name']}/{kind}-v0" for kind in SYNTHETIC_KINDS), how))
+    reach = _target_reach_prefix(prefix)
+    call = "make_target_reach_datasets(" + ("" if reach == TARGET_REACH_PREFIX else f"prefix={reach!r}") + ")"
+    how = f'make it with `python -c "from sb3_adr.datasets.synthetic import make_target_reach_datasets; {call}"`'
+    ways.update(dict.fromkeys((f"{reach}/{kind}-v0" for kind in _TARGET_REACH_KINDS), how))
+    return ways
 
 
-def _local_makers(dataset_id: str) -> tuple[dict[str, str], str, str]:
-    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``local/<env>/<kind>-v0`` for a registered env."""
-    from sb3_adr.datasets.make import DATASET_KINDS, dataset_ids
+def _target_reach_prefix(prefix: str) -> str:
+    """Where ``make_target_reach_datasets`` writes for a ``--prefix`` (``synthetic`` -> its default)."""
+    from sb3_adr.datasets.synthetic import TARGET_REACH_PREFIX
 
-    usage = "`sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR`"
-    made = f"{LOCAL_NAMESPACE}/<env>/{{{','.join(DATASET_KINDS)}}}-v0, <env> the lower-case name of a Gymnasium env"
-    parts = dataset_id.split("/")
-    env_id = _env_id_named(parts[1]) if len(parts) == 3 else None
+    return f"{prefix}/{TARGET_REACH_PREFIX.rsplit('/', 1)[-1]}"
+
+
+def _made_from_a_behavior_run(prefix: str, env_name: str | None) -> dict[str, str]:
+    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``<prefix>/<env>/<kind>-v0`` for a registered env."""
+    from sb3_adr.datasets.make import dataset_ids
+
+    env_id = None if env_name is None else _env_id_named(env_name)
     if env_id is None:
-        return {}, usage, made + (f"; no registered env is named {parts[1]!r}" if len(parts) == 3 else "")
-    command = (
-        f"`sb3-adr datasets make {env_id} --from BEHAVIOR_DIR` (BEHAVIOR_DIR: an SB3 SAC run made with "
-        f"`sb3-adr behavior train {env_id} --steps N --out BEHAVIOR_DIR`)"
+        return {}
+    refused = _spaces_sac_refuses(env_id)
+    if refused is None:
+        command = f"sb3-adr datasets make {env_id} --from BEHAVIOR_DIR{_prefix_option(prefix, LOCAL_NAMESPACE)}"
+        how = (
+            f"make it with `{command}` (BEHAVIOR_DIR: an SB3 SAC run made with `sb3-adr behavior train {env_id} "
+            "--steps N --out BEHAVIOR_DIR`)"
+        )
+    else:
+        how = _no_behavior_run_for(env_id, refused)
+    return dict.fromkeys(dataset_ids(env_id, prefix).values(), how)
+
+
+def _no_behavior_run_for(env_id: str, refused: str) -> str:
+    """Advice for an env whose spaces SB3 SAC's ``MlpPolicy`` refuses: ``behavior train`` would only crash."""
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS
+
+    why = (
+        f"`sb3-adr datasets make` cannot make it: its behaviour policy (SB3 SAC, MlpPolicy) needs an env with Box "
+        f"observations and actions, and {env_id} has {refused}"
     )
-    return dict.fromkeys(dataset_ids(env_id, LOCAL_NAMESPACE).values(), command), usage, made
+    if env_id in SYNTHETIC_ENVS:
+        made = _id_pattern(f"{SYNTHETIC_NAMESPACE}/{SYNTHETIC_ENVS[env_id]['name']}", SYNTHETIC_KINDS)
+        return f"{why}. `sb3-adr datasets synthetic {env_id}` makes {made} instead (scripted policies, not D4RL data)"
+    return (
+        f"{why}. Pick an env with Box spaces, or write episodes of a policy of your own with "
+        "`sb3_adr.datasets.collect_episodes` and `sb3_adr.datasets.write_dataset`"
+    )
+
+
+def _spaces_sac_refuses(env_id: str) -> str | None:
+    """``"Dict observations"`` (or the like) when SB3 SAC cannot train on ``env_id``; ``None`` if it can (or unknown).
+
+    The spaces are set in the env's constructor, not in its registered spec, so the env is built once (quietly: this
+    is an error path, and the envs of the paper build in well under a second) and closed.
+    """
+    try:
+        with _quietly():
+            env = gym.make(env_id)
+            observation_space, action_space = env.observation_space, env.action_space
+            env.close()
+    except Exception:  # an env that cannot be built here: `datasets make` will say why
+        return None
+    refused = [
+        f"{type(space).__name__} {what}"
+        for what, space in (("observations", observation_space), ("actions", action_space))
+        if not isinstance(space, spaces.Box)
+    ]
+    return " and ".join(refused) or None
+
+
+@contextlib.contextmanager
+def _quietly():
+    """Silence warnings and prints (gymnasium-robotics prints a notice to stderr on import) of a lookup."""
+    with (
+        warnings.catch_warnings(),
+        contextlib.redirect_stdout(io.StringIO()),
+        contextlib.redirect_stderr(io.StringIO()),
+    ):
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _prefix_option(prefix: str, namespace: str) -> str:
+    """`` --prefix <prefix>`` for a command whose default prefix is ``namespace``; nothing for the default."""
+    return "" if prefix == namespace else f" --prefix {prefix}"
+
+
+def _id_pattern(stem: str, kinds: Sequence[str]) -> str:
+    return f"{stem}/{{{','.join(kinds)}}}-v0"
 
 
 def _env_id_named(short_name: str) -> str | None:
@@ -217,7 +310,7 @@ def _env_id_named(short_name: str) -> str | None:
         return None if best is None else best.id
 
     if newest() is None:
-        with contextlib.suppress(ImportError):  # Adroit / Kitchen are registered on first use only
+        with contextlib.suppress(ImportError), _quietly():  # Adroit / Kitchen are registered on first use only
             register_robotics_envs()
     return newest()
 
@@ -328,8 +421,20 @@ def check_same_spaces(
             "scores and dynamics may differ between the two. Make the env with the dataset's id "
             f"(gym.make({recorded.id!r})), or pass env=None to use the dataset's own env.",
             UserWarning,
-            stacklevel=2,
+            stacklevel=_stacklevel_outside_package(),
         )
+
+
+def _stacklevel_outside_package() -> int:
+    """The ``stacklevel`` that attributes a warning of the caller to the first frame outside ``sb3_adr``.
+
+    A fixed ``stacklevel`` points at whichever library function happens to call the check (``ADR._load_data``),
+    not at the user's ``ADR(...)`` line. Python 3.11 has no ``warnings.warn(skip_file_prefixes=...)``.
+    """
+    frame, level = sys._getframe(1), 1  # our caller, which calls warnings.warn, is stacklevel 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def _recorded_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import warnings
 from typing import Any
 
@@ -45,18 +44,25 @@ def env_family(env_id: str) -> str | None:
 
 
 def _is_dataset_id(source: str) -> bool:
-    """Whether a string names a Minari dataset (``namespace/name-vN``) rather than a registered env id.
+    """Whether a string names a Minari dataset rather than an env id.
 
-    Env ids may have a namespace too (``"ALE/Pong-v5"``), so a registered env id is never a dataset id.
+    Env ids may have a namespace too (``"ALE/Pong-v5"``), and are in ``gym.registry`` only once their package is
+    imported: a string with one slash is a dataset id only when that dataset is local. ``ns/name/kind-vN`` is never
+    an env id, so it is a dataset id, local or not (``resolve_dataset`` then says how to get it).
     """
-    return "/" in source and re.search(r"-v\d+$", source) is not None and source not in gym.registry
+    if source.count("/") >= 2:
+        return True
+    from sb3_adr.datasets.writer import dataset_exists
+
+    return source not in gym.registry and dataset_exists(source)
 
 
 def reference_scores(source: MinariDataset | str, download: bool = False) -> tuple[float, float]:
     """(random, expert) reference returns: from the dataset's metadata, else the D4RL table (with a warning).
 
-    :param source: a Minari dataset, a dataset id (``"embedded/hopper/medium-v0"``: loaded from the local
-        datasets, for its ``ref_min_score`` / ``ref_max_score``), or an env id (``"Hopper-v5"``: the D4RL table)
+    :param source: a Minari dataset, a dataset id (``"embedded/hopper/medium-v0"``, or any id of a local dataset:
+        loaded from the local datasets, for its ``ref_min_score`` / ``ref_max_score``), or an env id
+        (``"Hopper-v5"``: the D4RL table)
     :param download: for a dataset id that is not local, try Minari's download (off by default: reading two
         numbers should not start a download of a whole dataset)
     """
@@ -71,21 +77,32 @@ def reference_scores(source: MinariDataset | str, download: bool = False) -> tup
         env_id = env_spec.id if env_spec is not None else ""
     family = env_family(str(env_id))
     if family is None:
-        what = (
-            f"dataset {dataset_name(source)!r}: its metadata has no ref_min_score / ref_max_score and its env "
-            f"{env_id!r}"
-            if isinstance(source, MinariDataset)
-            else f"{env_id!r}: the env"
-        )
-        raise ValueError(
-            f"No reference scores for {what} is not one of D4RL's {sorted(D4RL_REFERENCE_SCORES)}. Pass a Minari "
-            "dataset (or its id) whose metadata has ref_min_score and ref_max_score."
-        )
+        raise ValueError(_no_reference_scores(source, str(env_id)))
     warnings.warn(
         f"Using D4RL's reference scores for {family} {D4RL_REFERENCE_SCORES[family]}, which were measured on older "
         "env versions (v2); normalised scores on newer envs are only approximately comparable."
     )
     return D4RL_REFERENCE_SCORES[family]
+
+
+def _no_reference_scores(source: MinariDataset | str, env_id: str) -> str:
+    """Why ``source`` has no reference scores; an unknown id is named as such (a typo, or an env not imported)."""
+    if isinstance(source, MinariDataset):
+        what = (
+            f"dataset {dataset_name(source)!r}: its metadata has no ref_min_score / ref_max_score and its env "
+            f"{env_id!r} is"
+        )
+    elif env_id in gym.registry:
+        what = f"{env_id!r}: the env is"
+    else:
+        what = (
+            f"{env_id!r}: it is neither a local Minari dataset nor a registered env (check the id; envs such as "
+            "ALE/... are registered only once their package is imported), and it is"
+        )
+    return (
+        f"No reference scores for {what} not one of D4RL's {sorted(D4RL_REFERENCE_SCORES)}. Pass a Minari dataset "
+        "(or its id) whose metadata has ref_min_score and ref_max_score."
+    )
 
 
 def normalized_score(returns: Any, reference: tuple[float, float]) -> np.ndarray:

@@ -13,6 +13,7 @@ from sb3_adr.data import (
     check_action_space,
     flatten_batch,
     load_transitions,
+    local_dataset_advice,
     observation_statistics,
     resolve_dataset,
     top_k_indices,
@@ -266,6 +267,75 @@ def test_mistyped_local_only_id_says_no_command_makes_it(empty_minari_root, data
     assert "`sb3-adr datasets list`" in message and "minari download" not in message
 
 
+@pytest.mark.parametrize(
+    "dataset_id, command",
+    [
+        ("local/mine/hopper/medium-v0", "`sb3-adr datasets make Hopper-v5 --from BEHAVIOR_DIR --prefix local/mine`"),
+        ("embedded/x/hopper/expert-v0", "`sb3-adr datasets embedded --prefix embedded/x`"),
+        ("synthetic/a/b/door/noisy-v0", "`sb3-adr datasets synthetic AdroitHandDoor-v1 --prefix synthetic/a/b`"),
+        ("synthetic/mine/reach/mixed-v0", "make_target_reach_datasets(prefix='synthetic/mine/reach')"),
+    ],
+)
+def test_missing_id_of_a_multi_part_prefix_names_the_command_with_that_prefix(empty_minari_root, dataset_id, command):
+    with pytest.raises(DatasetNotFoundError) as error:
+        resolve_dataset(dataset_id, "dataset")
+    message = str(error.value)
+    assert command in message and "made locally, never downloaded" in message
+    assert "is not an id that" not in message and "minari download" not in message
+
+
+def test_the_prefix_named_in_the_advice_makes_that_id():
+    from sb3_adr.datasets.make import dataset_ids
+
+    assert dataset_ids("Hopper-v5", "local/mine")["medium"] == "local/mine/hopper/medium-v0"
+    assert "--prefix" not in local_dataset_advice("local/hopper/medium-v0")  # the default prefix needs no option
+
+
+def test_mistyped_id_of_a_multi_part_prefix_lists_the_ids_under_that_prefix(empty_minari_root):
+    with pytest.raises(DatasetNotFoundError) as error:
+        resolve_dataset("embedded/x/hopper/medium-replay-v0", "dataset")
+    message = str(error.value)
+    assert "is not an id that `sb3-adr datasets embedded --prefix embedded/x` makes" in message
+    assert "embedded/x/hopper/{random,medium,expert,medium-expert}-v0" in message
+
+
+@pytest.mark.parametrize(
+    "dataset_id, advice, refused",
+    [
+        (
+            "local/frankakitchen/expert-v0",
+            "`sb3-adr datasets synthetic FrankaKitchen-v1` makes synthetic/kitchen/{scripted,noisy,random}-v0",
+            "Dict observations",
+        ),
+        ("local/pointmaze_umaze/medium-v0", "Pick an env with Box spaces", "Dict observations"),
+        ("local/cartpole/expert-v0", "Pick an env with Box spaces", "Discrete actions"),
+    ],
+)
+def test_missing_id_of_an_env_sac_cannot_train_on_advises_no_behavior_run(
+    empty_minari_root, dataset_id, advice, refused
+):
+    with pytest.raises(DatasetNotFoundError) as error:
+        resolve_dataset(dataset_id, "dataset")
+    message = str(error.value)
+    assert advice in message and refused in message and "needs an env with Box observations and actions" in message
+    assert "behavior train" not in message and "make it with" not in message
+
+
+def test_the_advice_on_robotics_ids_prints_nothing():
+    """gymnasium-robotics prints a notice on import: an error message should not come with it."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = "from sb3_adr.data import local_dataset_advice; print(local_dataset_advice('local/frankakitchen/expert-v0'))"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == "" and len(result.stdout.splitlines()) == 1  # the advice, one line, and nothing else
+    assert "datasets synthetic FrankaKitchen-v1" in result.stdout
+
+
 def test_local_only_namespaces_are_the_defaults_of_the_commands_that_make_them():
     import inspect
 
@@ -273,7 +343,7 @@ def test_local_only_namespaces_are_the_defaults_of_the_commands_that_make_them()
     from sb3_adr.cli import build_parser
     from sb3_adr.datasets.embedded import make_embedded_datasets
     from sb3_adr.datasets.make import make_datasets
-    from sb3_adr.datasets.synthetic import make_synthetic_datasets, make_target_reach_datasets
+    from sb3_adr.datasets.synthetic import TARGET_REACH_PREFIX, make_synthetic_datasets, make_target_reach_datasets
 
     parser = build_parser()
     commands = {
@@ -285,7 +355,7 @@ def test_local_only_namespaces_are_the_defaults_of_the_commands_that_make_them()
         assert parser.parse_args(argv).prefix == namespace
         assert inspect.signature(maker).parameters["prefix"].default == namespace
     reach = inspect.signature(make_target_reach_datasets).parameters["prefix"].default
-    assert reach.split("/")[0] == data.SYNTHETIC_NAMESPACE
+    assert reach == TARGET_REACH_PREFIX and reach.split("/")[0] == data.SYNTHETIC_NAMESPACE
     assert parser.parse_args(data.LIST_COMMAND.split()[1:]).func.__name__ == "_cmd_datasets_list"
 
 
@@ -393,3 +463,15 @@ def test_no_env_version_warning_without_both_ids(hopper_ids):
         check_same_spaces(obs, act, dataset, "dataset", "the env", env_id=None)  # an env without a spec
         check_same_spaces(obs, act, dataset, "dataset", "the env")  # the callers that know no env id
         check_same_spaces(obs, act, _FakeDataset(obs, act, env_spec=None), "dataset", "the env", env_id="Hopper-v4")
+
+
+def test_the_env_version_warning_points_at_the_users_line(hopper_ids):
+    """Attributed to the line that calls ``ADR(...)``, not to the library function that happens to check."""
+    from sb3_adr import ADR
+
+    env = gym.make("Hopper-v4")
+    with pytest.warns(UserWarning, match=r"recorded on Hopper-v5, but the env is Hopper-v4") as record:
+        ADR("MlpPolicy", env, dataset=hopper_ids[0], demonstrations=hopper_ids[1], n_demos=2, density_steps=1)
+    env.close()
+    ours = [warning for warning in record if "recorded on Hopper-v5" in str(warning.message)]
+    assert ours and {warning.filename for warning in ours} == {__file__}

@@ -65,3 +65,33 @@ def test_reference_scores_of_a_missing_dataset_id_say_it_is_not_local(tmp_path, 
         reference_scores("embedded/hopper/medium-v0")
     with pytest.raises(DatasetNotFoundError, match=r"'mujoco/hopper/nothing-v0' is not available locally"):
         reference_scores("mujoco/hopper/nothing-v0")
+
+
+def test_a_namespaced_env_id_not_registered_is_no_dataset_id(tmp_path, monkeypatch):
+    """``ALE/Pong-v5`` is registered only once ale_py is imported: it is still an env id, not a missing dataset."""
+    from sb3_adr.data import DatasetNotFoundError
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    monkeypatch.setattr(minari, "download_dataset", _no_download)
+    with pytest.raises(
+        ValueError, match=r"'ALE/Pong-v5': it is neither a local Minari dataset nor a registered env"
+    ) as error:
+        reference_scores("ALE/Pong-v5")
+    assert not isinstance(error.value, DatasetNotFoundError) and "minari download" not in str(error.value)
+    with pytest.raises(ValueError, match=r"'phys2d/CartPole-v1': the env is not one of D4RL's"):
+        reference_scores("phys2d/CartPole-v1")  # registered: the env-id path, as before
+
+
+def test_a_local_dataset_id_with_one_slash_is_a_dataset_id(tmp_path, monkeypatch):
+    """One slash and not registered, like ``ALE/Pong-v5``, but local: its metadata gives the scores."""
+    from sb3_adr.datasets import collect_episodes, write_dataset
+    from sb3_adr.envs import TARGET_REACH_ID
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    episodes = collect_episodes(TARGET_REACH_ID, None, n_episodes=1, seed=0)
+    write_dataset("test/reach-v0", episodes, env_id=TARGET_REACH_ID, ref_min_score=-1.0, ref_max_score=1.0)
+    assert reference_scores("test/reach-v0") == (-1.0, 1.0)
+
+
+def _no_download(*args, **kwargs):
+    raise AssertionError("reference_scores must not download unless asked")

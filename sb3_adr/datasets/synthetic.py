@@ -294,9 +294,10 @@ def make_synthetic_datasets(
 
 
 TARGET_REACH_REFERENCE = (-58.8, -4.5)  # about a random policy's and the expert's mean return (50 seeded episodes)
+TARGET_REACH_PREFIX = "synthetic/reach"  # default namespace of the TargetReach ids (data.py names it in advice)
 
 
-def make_target_reach_datasets(prefix: str = "synthetic/reach", force: bool = False) -> tuple[str, str]:
+def make_target_reach_datasets(prefix: str = TARGET_REACH_PREFIX, force: bool = False) -> tuple[str, str]:
     """The TargetReach task with a known expert (``sb3_adr.envs.TargetReachEnv``), for learning checks.
 
     ``<prefix>/mixed-v0`` (D^) = 10 expert + 40 uniformly random episodes; ``<prefix>/expert-v0`` = 20 expert
