@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 import warnings
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import IO, Any, ClassVar, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -305,6 +305,10 @@ class ADR(BaseAlgorithm):
         self._n_suboptimal, self._n_expert = len(suboptimal), len(expert)
         self._observations = th.as_tensor(all_data.observations, device=self.device)
         self._actions = th.as_tensor(all_data.actions, device=self.device)
+        if not self.density_trained:  # a loaded model built its estimators before the data was read
+            mean, std = observation_statistics(all_data.observations)
+            for estimator in (self.expert_density, self.suboptimal_density):
+                estimator.set_observation_statistics(mean, std)
 
     def _has_tensors(self) -> bool:
         return hasattr(self, "_observations")
@@ -735,29 +739,24 @@ class ADR(BaseAlgorithm):
         )
 
     # ---------------------------------------------------------- save / load
-    def save(self, path: str | Path, exclude: Any = None, include: Any = None) -> None:
-        """Save to a zip (atomically: a temporary file renamed into place). Nothing in it needs pickle.
+    def save(self, path: str | Path | IO[bytes], exclude: Any = None, include: Any = None) -> None:
+        """Save to a zip; nothing in it needs pickle. A path is written atomically (a temporary file renamed into
+        place); a writable binary file object (e.g. ``io.BytesIO``), as SB3 accepts, is written directly.
 
         The file always holds the same entries: the policy and its optimizer, the estimators once trained, W,
         the random-generator state, and the hyperparameters, learning rate, policy kwargs, counters and spaces
-        as JSON. The env, the logger and the data are never saved. So SB3's ``exclude`` / ``include`` have
-        nothing to choose from and are refused unless empty; a policy-only file is ``model.policy.save(path)``.
+        as JSON. The env, the logger, the data and whatever else SB3 saves (replay buffer, ...) are never saved:
+        ``exclude`` of those is a no-op, as in SB3, so code that always passes ``exclude=["env"]`` works.
+        Excluding what the file holds, or including anything, is refused: a policy-only file is
+        ``model.policy.save(path)``.
         """
-        for name, value in (("exclude", exclude), ("include", include)):
-            names = [value] if isinstance(value, str) else list(value or [])
-            if names:
-                raise ValueError(
-                    f"ADR.save({name}={names}) is not supported: an ADR file always holds the policy and its "
-                    "optimizer, the trained estimators, the density weights W, the RNG state and the JSON "
-                    "hyperparameters (the env, logger and data are never saved). For a policy-only file use "
-                    "model.policy.save(path) and sb3_adr.policies.ADRPolicy.load(path)."
-                )
+        _check_save_names(exclude, include)
         serialization.save_model(self, path)
 
     @classmethod
     def load(  # type: ignore[override]
         cls: type[SelfADR],
-        path: str | Path,
+        path: str | Path | IO[bytes],
         env: GymEnv | None = None,
         device: th.device | str = "auto",
         custom_objects: dict[str, Any] | None = None,
@@ -767,23 +766,34 @@ class ADR(BaseAlgorithm):
     ) -> SelfADR:
         """Load a model saved by ``save``; no code from the file is executed (no unpickling).
 
-        :param path: the zip file (``.zip`` is added when missing)
+        :param path: the zip file (``.zip`` is added when missing), or a binary file object
         :param env: env to attach (optional: not needed to predict)
         :param device: device to load onto
         :param custom_objects: saved attributes to replace, as in SB3: each value is used instead of the file's,
-            which is then not read (e.g. ``{"learning_rate": 1e-3}``, ``{"batch_size": 256}``). Names the file
-            does not store raise a ``ValueError`` that lists those it does.
+            which is then not read (e.g. ``{"learning_rate": 1e-3}``, ``{"batch_size": 256}``; a rate of ``0.0``,
+            which rl-baselines3-zoo's enjoy.py passes, freezes the policy, though ``ADR()`` refuses it). As in SB3,
+            names the file does not store are ignored, with a warning that lists those it does; ``lr_schedule`` is
+            ignored silently, also without ``learning_rate`` (ADR derives the schedule from ``learning_rate``,
+            which is what to replace). ``density_trained``, ``density_from`` and ``density_weights`` are
+            refused, here and as keyword arguments: the file's estimators and W are loaded after them, and the
+            error says what to call after loading instead. A new ``seed`` reseeds the model's random generator
+            (otherwise its saved state is restored, so training continues exactly).
         :param print_system_info: print this machine's system info, then the one saved in the file (older
-            files record only the SB3 and PyTorch versions, which are printed instead)
+            files record only the SB3 and PyTorch versions, which are printed instead), once the file is known
+            to be an ADR model file
         :param force_reset: accepted for SB3 compatibility, no effect: SB3 uses it to reset the env before the
             next ``learn``, but ADR learns from its datasets and never steps the env while learning
         :param kwargs: attributes to set after loading, over ``custom_objects`` too (e.g. ``dataset=`` to
             continue learning elsewhere)
         """
-        if print_system_info:
-            serialization.print_system_info(path)
         return serialization.load_model(
-            cls, path, env=env, device=device, overrides=kwargs, custom_objects=custom_objects
+            cls,
+            path,
+            env=env,
+            device=device,
+            overrides=kwargs,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
         )
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto"):
@@ -810,6 +820,32 @@ class ADR(BaseAlgorithm):
         serialization.load_density(self, path, label)
         self.density_trained = True
         self.density_weights = None
+
+
+def _check_save_names(exclude: Any, include: Any) -> None:
+    """Refuse ``exclude`` names the file holds (ADR would have to leave them out) and any ``include``."""
+    excluded = [name for name in _names(exclude) if name in serialization.SAVED_NAMES]
+    included = _names(include)
+    holds = (
+        "an ADR file always holds the policy and its optimizer, the trained estimators, the density weights W, the "
+        "RNG state and the JSON hyperparameters, learning rate, policy kwargs, counters and spaces"
+    )
+    if excluded:
+        raise ValueError(
+            f"ADR.save(exclude={excluded}) is not supported: {holds}; only names it never saves (env, logger, "
+            "replay_buffer, ...) can be excluded, as no-ops. For a policy-only file use model.policy.save(path) and "
+            "sb3_adr.policies.ADRPolicy.load(path)."
+        )
+    if included:
+        raise ValueError(
+            f"ADR.save(include={included}) is not supported: nothing can be added to an ADR file ({holds}; the env, "
+            "logger and data are never saved). For a policy-only file use model.policy.save(path)."
+        )
+
+
+def _names(value: Any) -> list[str]:
+    """SB3's ``exclude`` / ``include``: one name, or an iterable of names (``None`` for none)."""
+    return [value] if isinstance(value, str) else list(dict.fromkeys(value or []))
 
 
 def _env_id(env: gym.Env | VecEnv | None) -> str | None:

@@ -3,9 +3,10 @@
 SB3's zip format stores some objects (spaces, schedules, classes) with cloudpickle, so loading a file from a
 stranger can run their code. Ours keeps SB3's zip layout (``data`` + one ``.pth`` per module) but ``data`` is
 plain JSON: spaces are rebuilt with Minari's JSON space serialisation, classes by name from allow-lists,
-schedules from their parameters, and tensors are read with ``torch.load(weights_only=True)``. Writes are
-atomic: a temporary file in the same folder, fsynced, then renamed over the target. A policy saved alone
-(``ADRPolicy.save``) is one ``torch.save`` of its state dict and its constructor arguments as a JSON string.
+schedules from their parameters, and tensors are read with ``torch.load(weights_only=True)``. Writes to a path
+are atomic: a temporary file in the same folder, fsynced, then renamed over the target (a file object is written
+directly). A policy saved alone (``ADRPolicy.save``) is one ``torch.save`` of its state dict and its constructor
+arguments as a JSON string.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import contextlib
 import io
 import json
 import os
+import pickle
 import tempfile
 import warnings
 import zipfile
@@ -68,6 +70,25 @@ HYPERPARAMETERS = (
     "seed",
 )
 STATE = ("num_timesteps", "_n_updates", "density_trained")
+# Every attribute the model file holds: ADR.save refuses to exclude these (and there is nothing else to include).
+SAVED_NAMES = (*MODULES, *HYPERPARAMETERS, *STATE, *SPACES, "learning_rate", "policy_kwargs", "density_weights")
+# Stored names that ADR.load cannot take from custom_objects or keyword arguments: the file's tensors decide
+# them after those are applied. Each maps to why, and what to call after loading instead.
+NOT_REPLACEABLE = {
+    "density_trained": (
+        "it follows the file, which holds the estimators once trained (they are then loaded). To train them "
+        "further, call model.pretrain_density() after loading (learn then recomputes W); to use estimators saved "
+        "by save_density, model.load_density(path); for new ones, build a new ADR"
+    ),
+    "density_from": (
+        "the estimators come from the file (density_from is read only when an ADR is built). To use estimators "
+        "saved by save_density, call model.load_density(path) after loading"
+    ),
+    "density_weights": (
+        "W is read from the file, or recomputed by learn. To use other weights, call model.set_density_weights(W) "
+        "after loading"
+    ),
+}
 
 
 class ModelFileError(ValueError):
@@ -88,6 +109,14 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp_name)
         raise
+
+
+def _write_to(target: Path | IO[bytes], write: Callable[[IO[bytes]], None]) -> None:
+    """A writable file object directly (no rename is possible), a path atomically."""
+    if hasattr(target, "write"):
+        write(target)
+    else:
+        atomic_write(Path(target), write)
 
 
 def _zip_path(path: str | Path) -> Path:
@@ -183,9 +212,8 @@ def model_data(model: ADR) -> dict[str, Any]:
     }
 
 
-def save_model(model: ADR, path: str | Path) -> None:
-    """Write the model zip atomically."""
-    path = _zip_path(path)
+def save_model(model: ADR, path: str | Path | IO[bytes]) -> None:
+    """Write the model zip: atomically to a path (``.zip`` added when missing), or into a writable binary file."""
     data = json.dumps(model_data(model), indent=2)
     modules = _modules(model)
     members = {f"{name}.pth": _tensor_bytes(modules[name].state_dict()) for name in model._get_torch_save_params()[0]}
@@ -201,7 +229,7 @@ def save_model(model: ADR, path: str | Path) -> None:
             archive.writestr("_stable_baselines3_version", stable_baselines3.__version__)
             archive.writestr(SYSTEM_INFO_MEMBER, get_system_info(print_info=False)[1])
 
-    atomic_write(path, write)
+    _write_to(path if hasattr(path, "write") else _zip_path(path), write)
 
 
 def _modules(model: ADR) -> dict[str, Any]:
@@ -227,7 +255,13 @@ def read_data(archive: zipfile.ZipFile, name: str) -> dict[str, Any]:
     try:
         data = json.loads(archive.read("data").decode("utf-8"))
     except KeyError as error:
-        raise ModelFileError(f"{name} is not an ADR model file: it has no 'data' entry.") from error
+        hint = ""
+        if any(member.endswith("/data.pkl") for member in archive.namelist()):
+            hint = (
+                " It is a PyTorch file: a policy saved alone (model.policy.save) loads with "
+                "sb3_adr.policies.ADRPolicy.load(path), estimators (save_density) with model.load_density(path)."
+            )
+        raise ModelFileError(f"{name} is not an ADR model file: it has no 'data' entry.{hint}") from error
     except (zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, EOFError, OSError) as error:
         raise ModelFileError(f"{name} is not an ADR model file: unreadable 'data' ({error}).") from error
     if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
@@ -240,21 +274,20 @@ def read_data(archive: zipfile.ZipFile, name: str) -> dict[str, Any]:
 
 
 def read_parameters(path: str | Path | IO[bytes], device: th.device | str = "cpu") -> dict[str, Any]:
-    """State dicts of every module in a model file, read with ``weights_only=True``."""
-    device = get_device(device)
-    archive = _open_archive(path)
-    with archive:
-        name = str(path)
-        read_data(archive, name)
-        members = set(archive.namelist())
-        missing = [module for module in REQUIRED_MODULES if f"{module}.pth" not in members]
-        if missing:
-            raise ModelFileError(f"{name} is not a complete ADR model file: {missing[0]}.pth is missing.")
-        return {
-            module: _load_member(archive, f"{module}.pth", name, device)
-            for module in MODULES
-            if f"{module}.pth" in members
-        }
+    """State dicts of every module in a model file, read with ``weights_only=True`` (for ``set_parameters``)."""
+    with _open_archive(path) as archive:
+        read_data(archive, str(path))
+        return _read_parameters(archive, str(path), get_device(device))
+
+
+def _read_parameters(archive: zipfile.ZipFile, name: str, device: th.device) -> dict[str, Any]:
+    members = set(archive.namelist())
+    missing = [module for module in REQUIRED_MODULES if f"{module}.pth" not in members]
+    if missing:
+        raise ModelFileError(f"{name} is not a complete ADR model file: {missing[0]}.pth is missing.")
+    return {
+        module: _load_member(archive, f"{module}.pth", name, device) for module in MODULES if f"{module}.pth" in members
+    }
 
 
 def _load_member(archive: zipfile.ZipFile, member: str, name: str, device: Any) -> Any:
@@ -262,9 +295,16 @@ def _load_member(archive: zipfile.ZipFile, member: str, name: str, device: Any) 
     try:
         return th.load(io.BytesIO(archive.read(member)), map_location=device, weights_only=True)
     except Exception as error:  # truncated member, or a pickle that weights_only refuses
-        raise ModelFileError(
-            f"{name}: cannot read {member} safely ({type(error).__name__}: {str(error)[:300]})."
-        ) from error
+        raise ModelFileError(f"{name}: cannot read {member} safely ({_torch_error(error)}).") from error
+
+
+def _torch_error(error: Exception) -> str:
+    """What ``torch.load`` said, short: its text for a refused pickle is pages long, with terminal escapes and
+    advice to load with ``weights_only=False``, which is exactly what must not be done with a stranger's file."""
+    if isinstance(error, pickle.UnpicklingError):
+        return "it holds pickled objects beyond tensors, which are never unpickled"
+    lines = str(error).strip().splitlines() or [""]
+    return f"{type(error).__name__}: {_printable(lines[0])[:200]}"
 
 
 def load_model(
@@ -274,30 +314,38 @@ def load_model(
     device: th.device | str,
     overrides: dict[str, Any],
     custom_objects: dict[str, Any] | None = None,
+    print_system_info: bool = False,
 ) -> ADR:
-    """Rebuild a model from plain data and tensors (see module docstring).
+    """Rebuild a model from plain data and tensors (see module docstring), reading the archive once.
 
     As in SB3, ``custom_objects`` replaces saved attributes as they are read (see ``decode_fields``), and
-    ``overrides`` (``ADR.load``'s keyword arguments) are set afterwards, so they win over both.
+    ``overrides`` (``ADR.load``'s keyword arguments) are set afterwards, so they win over both. Names in
+    ``NOT_REPLACEABLE`` are refused in both. A new ``seed`` reseeds the model's generator instead of restoring
+    the saved generator state. The system info is printed once the file is known to be an ADR model file.
     """
-    archive = _open_archive(path)
-    with archive:
-        data = read_data(archive, str(path))
-        names = archive.namelist()
-        generator_state = (
-            _load_member(archive, GENERATOR_MEMBER, str(path), "cpu") if GENERATOR_MEMBER in names else None
-        )
-        weights = _load_member(archive, WEIGHTS_MEMBER, str(path), "cpu") if WEIGHTS_MEMBER in names else None
-    params = read_parameters(path, device=get_device(device))
-    fields = decode_fields(data, str(path), custom_objects or {})
+    if custom_objects is not None and not isinstance(custom_objects, dict):
+        raise TypeError(f"custom_objects must be a dict or None, got {type(custom_objects).__name__}.")
+    custom_objects = custom_objects or {}
+    _refuse_not_replaceable(custom_objects, in_custom_objects=True)
+    _refuse_not_replaceable(overrides, in_custom_objects=False)
+    name = str(path)
+    with _open_archive(path) as archive:
+        data = read_data(archive, name)
+        if print_system_info:
+            _print_system_info(archive, data)
+        params = _read_parameters(archive, name, get_device(device))
+        members = archive.namelist()
+        generator_state = _load_member(archive, GENERATOR_MEMBER, name, "cpu") if GENERATOR_MEMBER in members else None
+        weights = _load_member(archive, WEIGHTS_MEMBER, name, "cpu") if WEIGHTS_MEMBER in members else None
+    fields = decode_fields(data, name, custom_objects)
     model = cls(
         policy="MlpPolicy",
         env=env,
         device=device,
-        learning_rate=fields["learning_rate"],
+        learning_rate=_loaded_learning_rate(fields["learning_rate"]),
         policy_kwargs=fields["policy_kwargs"],
         _init_setup_model=False,
-        **{name: fields[name] for name in data["hyperparameters"]},
+        **{key: fields[key] for key in data["hyperparameters"]},
     )
     _check_env_spaces(model, env, fields)
     for name in SPACES:
@@ -310,7 +358,7 @@ def load_model(
     model.set_parameters(params, exact_match=True, device=device)
     if isinstance(weights, th.Tensor):
         model.density_weights = weights.to(model.device)
-    if generator_state is not None:
+    if generator_state is not None and "seed" not in custom_objects and "seed" not in overrides:
         try:
             model._generator.set_state(generator_state)
         except (RuntimeError, TypeError):  # saved on another device type: keep the freshly seeded generator
@@ -318,11 +366,30 @@ def load_model(
     return model
 
 
+def _loaded_learning_rate(value: Any) -> Any:
+    """A rate of 0 as ``ConstantSchedule(0.0)``: rl-baselines3-zoo's enjoy.py loads every model with
+    ``custom_objects={"learning_rate": 0.0}`` (a frozen policy, for prediction), but ADR's constructor refuses a
+    0 rate, which is a typo when training. Anything else goes to the constructor's checks unchanged."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0:
+        return ConstantSchedule(0.0)
+    return value
+
+
+def _refuse_not_replaceable(values: dict[str, Any], in_custom_objects: bool) -> None:
+    """Refuse what would be silently undone: the file's tensors are loaded after custom_objects and kwargs."""
+    for key in NOT_REPLACEABLE:
+        if key in values:
+            given = f"custom_objects={{{key!r}: ...}}" if in_custom_objects else f"{key}=..."
+            raise ValueError(f"ADR.load(path, {given}) cannot take effect: {NOT_REPLACEABLE[key]}.")
+
+
 def decode_fields(data: dict[str, Any], name: str, custom_objects: dict[str, Any]) -> dict[str, Any]:
     """Every saved attribute by name (hyperparameters, learning rate, policy kwargs, state, spaces), decoded.
 
     Those named in ``custom_objects`` are taken from it and never decoded (SB3's semantics, so a file whose entry
-    cannot be read still loads). A name the file does not store is refused: SB3 would ignore it silently.
+    cannot be read still loads). ``lr_schedule`` is dropped silently: ADR derives it from ``learning_rate``, so
+    rl-baselines3-zoo's ``{"learning_rate": 0.0, "lr_schedule": ...}`` works, and ``lr_schedule`` alone keeps the
+    saved rate. Other names the file does not store are dropped with a warning (SB3 drops them silently).
     """
     try:
         stored = {
@@ -334,21 +401,21 @@ def decode_fields(data: dict[str, Any], name: str, custom_objects: dict[str, Any
         }
     except (KeyError, TypeError) as error:
         raise ModelFileError(f"{name} has a malformed 'data' entry ({error!r}).") from error
-    unknown = sorted(set(custom_objects) - set(stored))
+    unknown = sorted(set(custom_objects) - set(stored) - {"lr_schedule"})
     if unknown:
-        hint = " ADR derives lr_schedule from learning_rate: replace that instead." if "lr_schedule" in unknown else ""
-        raise ValueError(
-            f"custom_objects names {unknown}, which {name} does not store, so there is nothing to replace.{hint} "
-            f"It can replace: {sorted(stored)}. Set other attributes with keyword arguments instead: "
-            "ADR.load(path, attribute=value)."
+        replaceable = sorted(set(stored) - set(NOT_REPLACEABLE))
+        warnings.warn(
+            f"custom_objects names {unknown}, which {name} does not store, so there is nothing to replace: ignored. "
+            f"It can replace: {replaceable}. Set other attributes with keyword arguments instead: "
+            "ADR.load(path, attribute=value).",
+            stacklevel=4,  # the caller of ADR.load
         )
     try:
-        return {
-            key: custom_objects[key] if key in custom_objects else _decode_field(key, value)
-            for key, value in stored.items()
-        }
+        fields = {key: _decode_field(key, value) for key, value in stored.items() if key not in custom_objects}
     except (KeyError, TypeError, NotImplementedError, ValueError) as error:
         raise ModelFileError(f"{name} has a malformed 'data' entry ({error}).") from error
+    fields.update({key: value for key, value in custom_objects.items() if key in stored})
+    return fields
 
 
 def _decode_field(key: str, value: Any) -> Any:
@@ -373,8 +440,8 @@ def _check_env_spaces(model: ADR, env: Any, fields: dict[str, Any]) -> None:
         )
 
 
-def print_system_info(path: str | Path | IO[bytes]) -> None:
-    """SB3's ``print_system_info``: this machine's system info, then the one saved in the file.
+def _print_system_info(archive: zipfile.ZipFile, data: dict[str, Any]) -> None:
+    """SB3's ``print_system_info``: this machine's system info, then the one saved in the (open) model file.
 
     Files saved before sb3-adr stored ``system_info.txt`` have only the versions in ``data``: those are printed.
     The saved text is printed without control characters (a file from a stranger cannot drive the terminal).
@@ -382,12 +449,10 @@ def print_system_info(path: str | Path | IO[bytes]) -> None:
     print("== CURRENT SYSTEM INFO ==")
     get_system_info(print_info=True)
     print("== SAVED MODEL SYSTEM INFO ==")
-    archive = _open_archive(path)
-    with archive:
-        if SYSTEM_INFO_MEMBER in archive.namelist():
-            print(_printable(archive.read(SYSTEM_INFO_MEMBER).decode("utf-8", errors="replace")))
-            return
-        versions = read_data(archive, str(path)).get("versions", {})
+    if SYSTEM_INFO_MEMBER in archive.namelist():
+        print(_printable(archive.read(SYSTEM_INFO_MEMBER).decode("utf-8", errors="replace")))
+        return
+    versions = data.get("versions", {})
     listed = ", ".join(f"{key} {value}" for key, value in versions.items()) or "none"
     print(_printable(f"Not stored (saved by an older sb3-adr); the file records only these versions: {listed}\n"))
 
@@ -459,10 +524,7 @@ def policy_data(policy: ADRPolicy) -> dict[str, Any]:
 def save_policy(policy: ADRPolicy, path: str | Path | IO[bytes]) -> None:
     """One ``torch.save`` of the state dict and the JSON constructor arguments: readable with weights_only."""
     payload = {"data": json.dumps(policy_data(policy)), "state_dict": policy.state_dict()}
-    if hasattr(path, "write"):
-        th.save(payload, path)
-    else:
-        atomic_write(Path(path), lambda file: th.save(payload, file))
+    _write_to(path, lambda file: th.save(payload, file))
 
 
 def load_policy(cls: type[ADRPolicy], path: str | Path | IO[bytes], device: th.device | str = "auto") -> ADRPolicy:
@@ -470,12 +532,22 @@ def load_policy(cls: type[ADRPolicy], path: str | Path | IO[bytes], device: th.d
     device = get_device(device)
     if not hasattr(path, "read") and not Path(path).exists():
         raise FileNotFoundError(f"No policy file at {path}. Save one with model.policy.save(path).")
+    if _is_model_zip(path):
+        raise ModelFileError(
+            f"{path} is a model file (SB3's zip layout, as ADR.save writes), not a policy file: use "
+            "ADR.load(path).policy (for another SB3 algorithm's model, that class's load)."
+        )
     try:
         payload = th.load(path, map_location=device, weights_only=True)
-    except Exception as error:  # e.g. a file of SB3's BasePolicy.save, which needs pickle
+    except pickle.UnpicklingError as error:  # torch's text advises weights_only=False: not repeated here
         raise ModelFileError(
-            f"{path} cannot be read safely as an ADR policy file ({type(error).__name__}: {str(error)[:300]}). "
-            "ADRPolicy.load reads files of ADRPolicy.save (model.policy.save(path))."
+            f"{path} is a pickled file (e.g. SB3's BasePolicy.save): ADRPolicy.load does not unpickle; it reads "
+            "files of ADRPolicy.save (model.policy.save(path))."
+        ) from error
+    except Exception as error:
+        raise ModelFileError(
+            f"{path} cannot be read as an ADR policy file ({_torch_error(error)}). ADRPolicy.load reads files of "
+            "ADRPolicy.save (model.policy.save(path))."
         ) from error
     data = _policy_file_data(payload, str(path))
     try:
@@ -485,6 +557,22 @@ def load_policy(cls: type[ADRPolicy], path: str | Path | IO[bytes], device: th.d
     except (KeyError, TypeError, NotImplementedError, ValueError, RuntimeError) as error:
         raise ModelFileError(f"{path} is a malformed ADR policy file ({error}).") from error
     return policy.to(device)
+
+
+def _is_model_zip(path: str | Path | IO[bytes]) -> bool:
+    """A zip with a top-level ``data`` member: SB3's layout, so a model file (torch's zips keep theirs in a folder).
+    A file object is left where it was."""
+    start = path.tell() if hasattr(path, "tell") else None
+    try:
+        if not zipfile.is_zipfile(path):
+            return False
+        with zipfile.ZipFile(path) as archive:
+            return "data" in archive.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return False
+    finally:
+        if start is not None:
+            path.seek(start)
 
 
 def _policy_file_data(payload: Any, name: str) -> dict[str, Any]:

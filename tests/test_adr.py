@@ -1,5 +1,6 @@
 """ADR as an SB3 algorithm: construction, learning, predict, save/load, callbacks, logging, determinism."""
 
+import io
 import json
 import time
 import zipfile
@@ -361,7 +362,7 @@ def test_load_custom_objects_replace_saved_attributes_and_keyword_arguments_win(
     assert both.lr_schedule(1.0) == pytest.approx(5e-4)  # as in SB3: custom_objects when read, kwargs after
 
 
-def test_load_custom_objects_are_not_decoded_and_unknown_names_are_refused(small_model, tmp_path):
+def test_load_custom_objects_are_not_decoded_and_unknown_names_are_ignored_with_a_warning(small_model, tmp_path):
     small_model.save(tmp_path / "m.zip")
     data = json.loads(zipfile.ZipFile(tmp_path / "m.zip").read("data"))
     data["learning_rate"] = {"type": "FromTheFuture"}
@@ -369,8 +370,76 @@ def test_load_custom_objects_are_not_decoded_and_unknown_names_are_refused(small
     with pytest.raises(ValueError, match="Unknown learning-rate schedule"):
         ADR.load(tmp_path / "future.zip")
     assert ADR.load(tmp_path / "future.zip", custom_objects={"learning_rate": 3e-4}).lr_schedule(1.0) == 3e-4
-    with pytest.raises(ValueError, match=r"custom_objects names \['lr_schedule'\].*derives lr_schedule from learn"):
-        ADR.load(tmp_path / "m.zip", custom_objects={"lr_schedule": lambda _: 1e-3})
+    zoo = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0}  # rl-zoo's enjoy.py
+    with pytest.warns(UserWarning, match=r"custom_objects names \['clip_range'\], which .* does not store.*ignored"):
+        frozen = ADR.load(tmp_path / "m.zip", custom_objects=zoo)
+    assert frozen.lr_schedule(1.0) == 0.0
+    np.testing.assert_array_equal(frozen.predict(np.zeros(11))[0], small_model.predict(np.zeros(11))[0])
+
+
+def test_load_custom_lr_schedule_alone_is_dropped_silently(small_model, tmp_path, recwarn):
+    small_model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip", custom_objects={"lr_schedule": lambda _: 1e-3})
+    assert loaded.lr_schedule(1.0) == small_model.lr_schedule(1.0)  # derived from the saved learning_rate
+    assert not [w for w in recwarn if "custom_objects" in str(w.message)]
+
+
+def test_load_custom_objects_must_be_a_dict_and_is_checked_before_the_file(tmp_path):
+    with pytest.raises(TypeError, match=r"^custom_objects must be a dict or None, got list\.$"):
+        ADR.load(tmp_path / "missing.zip", custom_objects=["learning_rate"])
+
+
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("density_trained", False, r"it follows the file.*model\.pretrain_density\(\) after loading"),
+        ("density_from", "missing.pt", r"the estimators come from the file.*model\.load_density\(path\) after loading"),
+        ("density_weights", th.zeros(3), r"W is read from the file.*model\.set_density_weights\(W\)"),
+    ],
+)
+@pytest.mark.parametrize("given_as", ["custom_objects", "keyword"])
+def test_load_refuses_what_the_files_tensors_would_undo(small_model, tmp_path, name, value, match, given_as):
+    small_model.save(tmp_path / "m.zip")
+    if given_as == "custom_objects":
+        arguments, shown = {"custom_objects": {name: value}}, rf"custom_objects=\{{'{name}': \.\.\.\}}"
+    else:
+        arguments, shown = {name: value}, rf"{name}=\.\.\."
+    with pytest.raises(ValueError, match=rf"ADR\.load\(path, {shown}\) cannot take effect: {match}"):
+        ADR.load(tmp_path / "m.zip", **arguments)
+
+
+def test_what_the_refusals_advise_works_after_loading(small_model, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    small_model.save_density(tmp_path / "density.pt")
+    loaded = ADR.load(tmp_path / "m.zip", density_steps=2)
+    before = [tensor.clone() for tensor in loaded.expert_density.state_dict().values()]
+    loaded.pretrain_density()
+    assert loaded.density_weights is None  # learn recomputes W
+    assert not all(th.equal(a, b) for a, b in zip(before, loaded.expert_density.state_dict().values()))
+    loaded.load_density(tmp_path / "density.pt")
+    for a, b in zip(loaded.expert_density.state_dict().values(), small_model.expert_density.state_dict().values()):
+        assert th.equal(a, b)
+
+
+def test_a_loaded_model_without_estimators_trains_them_on_normalised_observations(hopper_ids, tmp_path):
+    bc = make(hopper_ids, objective="unweighted")
+    bc.learn(2)
+    bc.save(tmp_path / "bc.zip")
+    loaded = ADR.load(tmp_path / "bc.zip", custom_objects={"objective": "upper_bound"}, density_steps=2)
+    loaded.pretrain_density()
+    for estimator in (loaded.expert_density, loaded.suboptimal_density):
+        assert th.equal(estimator.obs_mean, bc.expert_density.obs_mean)  # D's statistics, as in a fresh model
+        assert th.equal(estimator.obs_std, bc.expert_density.obs_std)
+
+
+@pytest.mark.parametrize("given_as", ["custom_objects", "keyword"])
+def test_load_with_a_new_seed_reseeds_the_generator(small_model, tmp_path, given_as):
+    small_model.save(tmp_path / "m.zip")
+    assert th.equal(ADR.load(tmp_path / "m.zip")._generator.get_state(), small_model._generator.get_state())
+    arguments = {"custom_objects": {"seed": 3}} if given_as == "custom_objects" else {"seed": 3}
+    reseeded = ADR.load(tmp_path / "m.zip", **arguments)
+    assert reseeded.seed == 3
+    assert th.equal(reseeded._generator.get_state(), th.Generator().manual_seed(3).get_state())
 
 
 def test_load_print_system_info_prints_this_machine_and_the_saved_one(small_model, tmp_path, capsys):
@@ -385,13 +454,82 @@ def test_load_print_system_info_prints_this_machine_and_the_saved_one(small_mode
     assert "Not stored" in saved and f"torch {th.__version__}" in saved
 
 
-@pytest.mark.parametrize("argument", ["exclude", "include"])
-def test_save_refuses_exclude_and_include_it_cannot_honour(small_model, tmp_path, argument):
-    with pytest.raises(ValueError, match=rf"ADR.save\({argument}=\['policy'\]\) is not supported.*policy.save"):
-        small_model.save(tmp_path / "m.zip", **{argument: ["policy"]})
+def test_load_print_system_info_prints_nothing_for_a_file_it_cannot_load(tmp_path, capsys):
+    from sb3_adr.serialization import ModelFileError
+
+    with pytest.raises(FileNotFoundError):
+        ADR.load(tmp_path / "missing.zip", print_system_info=True)
+    (tmp_path / "junk.zip").write_bytes(b"not a zip")
+    with pytest.raises(ModelFileError, match="not a complete zip"):
+        ADR.load(tmp_path / "junk.zip", print_system_info=True)
+    with zipfile.ZipFile(tmp_path / "other.zip", "w") as archive:
+        archive.writestr("data", json.dumps({"format": "something-else"}))
+    with pytest.raises(ModelFileError, match="not an ADR model file saved by sb3-adr"):
+        ADR.load(tmp_path / "other.zip", print_system_info=True)
+    assert capsys.readouterr().out == ""
+
+
+def test_load_opens_the_model_file_once(small_model, tmp_path, monkeypatch, capsys):
+    from sb3_adr import serialization
+
+    small_model.save(tmp_path / "m.zip")
+    opened = []
+    open_archive = serialization._open_archive
+    monkeypatch.setattr(serialization, "_open_archive", lambda path: opened.append(path) or open_archive(path))
+    ADR.load(tmp_path / "m.zip", print_system_info=True)
+    assert len(opened) == 1
+
+
+@pytest.mark.parametrize(
+    "arguments, match",
+    [
+        ({"exclude": ["policy"]}, r"exclude=\['policy'\]\) is not supported: an ADR file always holds"),
+        ({"exclude": ("env", "policy.optimizer")}, r"exclude=\['policy.optimizer'\]\).*can be excluded, as no-ops"),
+        ({"exclude": "expert_density"}, r"exclude=\['expert_density'\]\)"),
+        ({"exclude": {"density_weights"}}, r"exclude=\['density_weights'\]\)"),
+        ({"exclude": ["batch_size"]}, r"exclude=\['batch_size'\]\)"),
+        ({"include": ["policy"]}, r"include=\['policy'\]\) is not supported: nothing can be added"),
+        ({"include": ["env"]}, r"include=\['env'\]\) is not supported: nothing can be added"),
+    ],
+)
+def test_save_refuses_exclude_and_include_it_cannot_honour(small_model, tmp_path, arguments, match):
+    with pytest.raises(ValueError, match=rf"^ADR.save\({match}.*policy.save"):
+        small_model.save(tmp_path / "m.zip", **arguments)
     assert not (tmp_path / "m.zip").exists()
-    small_model.save(tmp_path / "m.zip", **{argument: []})
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [
+        {"exclude": []},
+        {"include": []},
+        {"exclude": ["env"]},
+        {"exclude": ("env", "replay_buffer")},
+        {"exclude": {"logger"}},
+        {"exclude": "lr_schedule"},  # SB3 stores it, ADR derives it from learning_rate
+        "sb3's excluded names but the policy",
+    ],
+)
+def test_save_accepts_exclude_of_what_it_never_saves_as_a_no_op(small_model, tmp_path, arguments):
+    if isinstance(arguments, str):
+        arguments = {"exclude": [name for name in small_model._excluded_save_params() if name != "policy"]}
+    small_model.save(tmp_path / "m.zip", **arguments)
+    small_model.save(tmp_path / "plain.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as excluded, zipfile.ZipFile(tmp_path / "plain.zip") as plain:
+        assert excluded.namelist() == plain.namelist()
+        assert excluded.read("data") == plain.read("data")
     assert ADR.load(tmp_path / "m.zip").num_timesteps == small_model.num_timesteps
+
+
+def test_save_and_load_through_a_file_object(small_model, tmp_path):
+    buffer = io.BytesIO()
+    small_model.save(buffer)
+    assert list(tmp_path.iterdir()) == [] and buffer.getvalue()[:2] == b"PK"
+    buffer.seek(0)
+    loaded = ADR.load(buffer, print_system_info=False)
+    obs = np.random.default_rng(0).normal(size=(4, 11))
+    np.testing.assert_array_equal(loaded.predict(obs)[0], small_model.predict(obs)[0])
+    assert loaded.num_timesteps == small_model.num_timesteps and loaded.density_trained
 
 
 # ------------------------------------------------------------------ the policy alone
@@ -423,9 +561,36 @@ def test_a_policy_keeps_its_architecture_and_refuses_pickled_files(tmp_path):
     np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
     marker = tmp_path / "pwned"
     th.save({"data": _OpensAFile(marker), "state_dict": policy.state_dict()}, tmp_path / "evil.pt")
-    with pytest.raises(ModelFileError, match="cannot be read safely as an ADR policy file"):
+    with pytest.raises(ModelFileError, match="is a pickled file .*ADRPolicy.load does not unpickle"):
         ADRPolicy.load(tmp_path / "evil.pt")
     assert not marker.exists()
+    buffer = io.BytesIO()
+    policy.save(buffer)
+    buffer.seek(0)
+    np.testing.assert_array_equal(ADRPolicy.load(buffer).predict(obs)[0], policy.predict(obs)[0])
+
+
+def test_policy_load_names_the_file_it_was_given_and_the_loader_to_use(small_model, tmp_path):
+    from stable_baselines3.common.policies import BasePolicy
+
+    from sb3_adr.policies import ADRPolicy
+    from sb3_adr.serialization import ModelFileError
+
+    BasePolicy.save(small_model.policy, tmp_path / "sb3.pt")  # SB3's format: pickled arguments
+    with pytest.raises(ModelFileError) as error:
+        ADRPolicy.load(tmp_path / "sb3.pt")
+    message = str(error.value)
+    assert (
+        "is a pickled file (e.g. SB3's BasePolicy.save): ADRPolicy.load does not unpickle; it reads files of "
+        "ADRPolicy.save" in message
+    )
+    assert "weights_only" not in message and "\x1b" not in message  # none of torch's advice to unpickle
+    small_model.save(tmp_path / "m.zip")
+    with pytest.raises(ModelFileError, match=r"is a model file .*not a policy file: use ADR.load\(path\).policy"):
+        ADRPolicy.load(tmp_path / "m.zip")
+    small_model.policy.save(tmp_path / "policy.pt")
+    with pytest.raises(ModelFileError, match=r"not an ADR model file.*ADRPolicy.load\(path\)"):
+        ADR.load(tmp_path / "policy.pt")
 
 
 class _OpensAFile:

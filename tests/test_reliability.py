@@ -150,8 +150,9 @@ def test_loading_never_unpickles_code_from_the_file(saved, tmp_path):
     th.save({"mlp.0.weight": _Exploit(marker)}, buffer)
     crafted = tmp_path / "crafted_tensors.zip"
     _replace_member(saved, crafted, "policy.pth", buffer.getvalue())
-    with pytest.raises(ModelFileError, match="cannot read policy.pth safely"):
+    with pytest.raises(ModelFileError, match="cannot read policy.pth safely .*pickled objects") as error:
         ADR.load(crafted)
+    assert "weights_only" not in str(error.value) and "\x1b" not in str(error.value)  # not torch's advice
 
     data = json.loads(zipfile.ZipFile(saved).read("data"))
     payload = base64.b64encode(pickle.dumps(_Exploit(marker))).decode()
