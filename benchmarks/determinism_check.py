@@ -11,6 +11,7 @@ use). docs/reliability.md ("Determinism") quotes its output.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import torch as th
 
@@ -22,16 +23,11 @@ def _snapshot(module: th.nn.Module) -> dict[str, th.Tensor]:
     return {name: value.detach().clone() for name, value in module.state_dict().items()}
 
 
-def _train(seed: int, density_steps: int, updates: int) -> dict[str, dict[str, th.Tensor]]:
-    """The parameters after each stage of one model's training."""
-    model = ADR(
-        "MlpPolicy",
-        "Hopper-v5",
-        dataset="embedded/hopper/medium-v0",
-        demonstrations="embedded/hopper/expert-v0",
-        seed=seed,
-        density_steps=density_steps,
-    )
+def train_stages(seed: int, density_steps: int, updates: int, **data: Any) -> dict[str, dict[str, th.Tensor]]:
+    """The parameters after each stage of one model's training (``data``: ADR's dataset arguments; default the
+    embedded Hopper datasets)."""
+    data = data or {"dataset": "embedded/hopper/medium-v0", "demonstrations": "embedded/hopper/expert-v0"}
+    model = ADR("MlpPolicy", "Hopper-v5", seed=seed, density_steps=density_steps, **data)
     stages = {"initial policy": _snapshot(model.policy)}
     model.pretrain_density()
     stages["expert estimator"] = _snapshot(model.expert_density)
@@ -42,7 +38,8 @@ def _train(seed: int, density_steps: int, updates: int) -> dict[str, dict[str, t
     return stages
 
 
-def _difference(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> tuple[bool, float]:
+def difference(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> tuple[bool, float]:
+    """Whether two snapshots are equal bit for bit, and their largest absolute difference."""
     equal = all(th.equal(a[name], b[name]) for name in a)
     return equal, max(float((a[name].float() - b[name].float()).abs().max()) for name in a)
 
@@ -56,9 +53,9 @@ def main() -> None:
     make_embedded_datasets()
     for threads in args.threads:
         th.set_num_threads(threads)
-        first, second = (_train(0, args.density_steps, args.updates) for _ in range(2))
+        first, second = (train_stages(0, args.density_steps, args.updates) for _ in range(2))
         for stage in first:
-            equal, largest = _difference(first[stage], second[stage])
+            equal, largest = difference(first[stage], second[stage])
             print(f"threads {threads}  {stage:<22} identical: {str(equal):<5}  largest difference {largest:.1e}")
 
 

@@ -1,4 +1,5 @@
-"""benchmarks/throughput.py (and compile_check.py) on tiny sizes: the JSON they print has every rate, finite.
+"""benchmarks/throughput.py (and compile_check.py) on tiny sizes: the JSON they print has every rate, finite;
+determinism_check.py's stages, on tiny data.
 
 The numbers themselves are measured, not tested (docs/performance.md); what is tested is that the scripts run
 and that their projections are the arithmetic they claim.
@@ -54,3 +55,22 @@ def test_compile_check_runs_both_variants(monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["compile_check.py", "--updates", "5", "--repeats", "1"])
     compile_check.main()
     assert '"compiled_updates_per_s"' in capsys.readouterr().out
+
+
+def test_determinism_check_finds_one_threaded_same_seed_models_identical(hopper_ids):
+    import torch as th
+
+    check = _load("determinism_check")
+    data = {"dataset": hopper_ids[0], "demonstrations": hopper_ids[1], "n_demos": 2}
+    th.set_num_threads(1)  # as conftest sets it: the setting under which identity is claimed
+    first, second = (check.train_stages(0, 5, 20, **data) for _ in range(2))
+    assert list(first) == [
+        "initial policy",
+        "expert estimator",
+        "sub-optimal estimator",
+        "density weights W",
+        "trained policy",
+    ]
+    assert all(check.difference(first[stage], second[stage]) == (True, 0.0) for stage in first)
+    other = check.train_stages(1, 5, 20, **data)
+    assert check.difference(first["trained policy"], other["trained policy"])[0] is False  # the check can tell
