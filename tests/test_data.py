@@ -13,11 +13,11 @@ from sb3_adr.data import (
     check_action_space,
     flatten_batch,
     load_transitions,
-    local_dataset_advice,
     observation_statistics,
     resolve_dataset,
     top_k_indices,
 )
+from sb3_adr.datasets.advice import local_dataset_advice
 
 
 def nested_space(draw_sizes):
@@ -328,7 +328,10 @@ def test_the_advice_on_robotics_ids_prints_nothing():
     import sys
     from pathlib import Path
 
-    code = "from sb3_adr.data import local_dataset_advice; print(local_dataset_advice('local/frankakitchen/expert-v0'))"
+    code = (
+        "from sb3_adr.datasets.advice import local_dataset_advice; "
+        "print(local_dataset_advice('local/frankakitchen/expert-v0'))"
+    )
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert result.returncode == 0, result.stderr
@@ -339,24 +342,24 @@ def test_the_advice_on_robotics_ids_prints_nothing():
 def test_local_only_namespaces_are_the_defaults_of_the_commands_that_make_them():
     import inspect
 
-    from sb3_adr import data
     from sb3_adr.cli import build_parser
+    from sb3_adr.datasets import advice
     from sb3_adr.datasets.embedded import make_embedded_datasets
     from sb3_adr.datasets.make import make_datasets
     from sb3_adr.datasets.synthetic import TARGET_REACH_PREFIX, make_synthetic_datasets, make_target_reach_datasets
 
     parser = build_parser()
     commands = {
-        data.EMBEDDED_NAMESPACE: (["datasets", "embedded"], make_embedded_datasets),
-        data.SYNTHETIC_NAMESPACE: (["datasets", "synthetic", "FrankaKitchen-v1"], make_synthetic_datasets),
-        data.LOCAL_NAMESPACE: (["datasets", "make", "Hopper-v5", "--from", "run"], make_datasets),
+        advice.EMBEDDED_NAMESPACE: (["datasets", "embedded"], make_embedded_datasets),
+        advice.SYNTHETIC_NAMESPACE: (["datasets", "synthetic", "FrankaKitchen-v1"], make_synthetic_datasets),
+        advice.LOCAL_NAMESPACE: (["datasets", "make", "Hopper-v5", "--from", "run"], make_datasets),
     }
     for namespace, (argv, maker) in commands.items():
         assert parser.parse_args(argv).prefix == namespace
         assert inspect.signature(maker).parameters["prefix"].default == namespace
     reach = inspect.signature(make_target_reach_datasets).parameters["prefix"].default
-    assert reach == TARGET_REACH_PREFIX and reach.split("/")[0] == data.SYNTHETIC_NAMESPACE
-    assert parser.parse_args(data.LIST_COMMAND.split()[1:]).func.__name__ == "_cmd_datasets_list"
+    assert reach == TARGET_REACH_PREFIX and reach.split("/")[0] == advice.SYNTHETIC_NAMESPACE
+    assert parser.parse_args(advice.LIST_COMMAND.split()[1:]).func.__name__ == "_cmd_datasets_list"
 
 
 # ------------------------------------------------------------------ Dict observation spaces that disagree

@@ -1,0 +1,211 @@
+"""How to get a missing dataset of the namespaces that only exist locally (``embedded/``, ``synthetic/``, ``local/``).
+
+``sb3-adr datasets embedded / synthetic / make`` write these ids; no Minari remote has them, so advising
+``minari download`` (or trying it) cannot help. :func:`local_dataset_advice` names the command that makes an id, with
+its ``--prefix``, or says that no command makes it (a typo). ``sb3_adr.data.resolve_dataset`` asks it before any
+download attempt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import warnings
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+from gymnasium import spaces
+
+# Namespaces (the default ``--prefix``) of the datasets that ``sb3-adr datasets embedded / synthetic / make`` write.
+# They exist on no Minari remote: a missing one must be made, and a download attempt would only mislead.
+EMBEDDED_NAMESPACE = "embedded"
+SYNTHETIC_NAMESPACE = "synthetic"
+LOCAL_NAMESPACE = "local"
+LIST_COMMAND = "sb3-adr datasets list"
+_TARGET_REACH_KINDS = ("mixed", "expert")  # make_target_reach_datasets writes <prefix>/{mixed,expert}-v0
+
+
+def local_dataset_advice(dataset_id: str) -> str | None:
+    """How to make a dataset of a local-only namespace (``embedded/``, ``synthetic/``, ``local/``).
+
+    These ids are written by ``sb3-adr datasets ...`` and exist on no remote, so advising ``minari download`` (or
+    trying it) cannot help: name the command that makes the id, or say that no command makes it (a typo). The
+    commands' ``--prefix`` may have several parts (``local/mine``), so an id reads ``<prefix>/<env>/<kind>-vN``.
+
+    :param dataset_id: a Minari dataset id
+    :return: the advice, or ``None`` for ids of other namespaces (those may be downloadable)
+    """
+    namespace, *rest = dataset_id.split("/")
+    if not rest or namespace not in (EMBEDDED_NAMESPACE, SYNTHETIC_NAMESPACE, LOCAL_NAMESPACE):
+        return None
+    prefix = "/".join([namespace, *rest[:-2]])
+    name = rest[-2] if len(rest) > 1 else None
+    usage, made, ways_to_make = _local_only_makers(name)[namespace]
+    ways = ways_to_make(prefix)
+    if dataset_id in ways:
+        return f"{namespace}/ datasets are made locally, never downloaded: {ways[dataset_id]}."
+    made = made.replace("<prefix>", prefix)
+    if name is not None and not ways:  # only `datasets make` depends on the env name: it is no registered env
+        made += f"; no registered env is named {name!r}"
+    return (
+        f"{namespace}/ datasets are made locally, never downloaded, and {dataset_id!r} is not an id that "
+        f"`{usage}{_prefix_option(prefix, namespace)}` makes (it makes {made}). Check the id: `{LIST_COMMAND}` shows "
+        "the local ids."
+    )
+
+
+def _local_only_makers(env_name: str | None) -> dict[str, tuple[str, str, Callable[[str], dict[str, str]]]]:
+    """``{namespace: (usage, ids it makes under <prefix>, ways(prefix) -> {id: how to make it})}``.
+
+    :param env_name: the ``<env>`` part of the id: ``datasets make`` makes ids for the env of that name only
+    """
+    from sb3_adr.datasets.embedded import EMBEDDED_KINDS
+    from sb3_adr.datasets.make import DATASET_KINDS
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS
+
+    synthetic = [_id_pattern(f"<prefix>/{config['name']}", SYNTHETIC_KINDS) for config in SYNTHETIC_ENVS.values()]
+    synthetic.append(_id_pattern(_target_reach_prefix("<prefix>"), _TARGET_REACH_KINDS))
+    local = _id_pattern("<prefix>/<env>", DATASET_KINDS) + ", <env> the lower-case name of a Gymnasium env"
+    return {
+        EMBEDDED_NAMESPACE: ("sb3-adr datasets embedded", _id_pattern("<prefix>/hopper", EMBEDDED_KINDS), _embedded),
+        SYNTHETIC_NAMESPACE: ("sb3-adr datasets synthetic ENV_ID", ", ".join(synthetic), _synthetic),
+        LOCAL_NAMESPACE: (
+            "sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR",
+            local,
+            functools.partial(_made_from_a_behavior_run, env_name=env_name),
+        ),
+    }
+
+
+def _embedded(prefix: str) -> dict[str, str]:
+    """``sb3-adr datasets embedded``: ``<prefix>/hopper/<kind>-v0``."""
+    from sb3_adr.datasets.embedded import EMBEDDED_ENV_ID, EMBEDDED_KINDS
+
+    command = f"`sb3-adr datasets embedded{_prefix_option(prefix, EMBEDDED_NAMESPACE)}`"
+    how = f"make it with {command} (about a minute, from the {EMBEDDED_ENV_ID} actors shipped with the package)"
+    return dict.fromkeys((f"{prefix}/hopper/{kind}-v0" for kind in EMBEDDED_KINDS), how)
+
+
+def _synthetic(prefix: str) -> dict[str, str]:
+    """``sb3-adr datasets synthetic ENV_ID``: ``<prefix>/<door|kitchen>/<kind>-v0``, and TargetReach's two ids."""
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS, TARGET_REACH_PREFIX
+
+    ways = {}
+    for env_id, config in SYNTHETIC_ENVS.items():
+        how = f"make it with `sb3-adr datasets synthetic {env_id}{_prefix_option(prefix, SYNTHETIC_NAMESPACE)}`"
+        ways.update(dict.fromkeys((f"{prefix}/{config['name']}/{kind}-v0" for kind in SYNTHETIC_KINDS), how))
+    reach = _target_reach_prefix(prefix)
+    call = "make_target_reach_datasets(" + ("" if reach == TARGET_REACH_PREFIX else f"prefix={reach!r}") + ")"
+    how = f'make it with `python -c "from sb3_adr.datasets.synthetic import make_target_reach_datasets; {call}"`'
+    ways.update(dict.fromkeys((f"{reach}/{kind}-v0" for kind in _TARGET_REACH_KINDS), how))
+    return ways
+
+
+def _target_reach_prefix(prefix: str) -> str:
+    """Where ``make_target_reach_datasets`` writes for a ``--prefix`` (``synthetic`` -> its default)."""
+    from sb3_adr.datasets.synthetic import TARGET_REACH_PREFIX
+
+    return f"{prefix}/{TARGET_REACH_PREFIX.rsplit('/', 1)[-1]}"
+
+
+def _made_from_a_behavior_run(prefix: str, env_name: str | None) -> dict[str, str]:
+    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``<prefix>/<env>/<kind>-v0`` for a registered env."""
+    from sb3_adr.datasets.make import dataset_ids
+
+    env_id = None if env_name is None else _env_id_named(env_name)
+    if env_id is None:
+        return {}
+    refused = _spaces_sac_refuses(env_id)
+    if refused is None:
+        command = f"sb3-adr datasets make {env_id} --from BEHAVIOR_DIR{_prefix_option(prefix, LOCAL_NAMESPACE)}"
+        how = (
+            f"make it with `{command}` (BEHAVIOR_DIR: an SB3 SAC run made with `sb3-adr behavior train {env_id} "
+            "--steps N --out BEHAVIOR_DIR`)"
+        )
+    else:
+        how = _no_behavior_run_for(env_id, refused)
+    return dict.fromkeys(dataset_ids(env_id, prefix).values(), how)
+
+
+def _no_behavior_run_for(env_id: str, refused: str) -> str:
+    """Advice for an env whose spaces SB3 SAC's ``MlpPolicy`` refuses: ``behavior train`` would only crash."""
+    from sb3_adr.datasets.synthetic import SYNTHETIC_ENVS, SYNTHETIC_KINDS
+
+    why = (
+        f"`sb3-adr datasets make` cannot make it: its behaviour policy (SB3 SAC, MlpPolicy) needs an env with Box "
+        f"observations and actions, and {env_id} has {refused}"
+    )
+    if env_id in SYNTHETIC_ENVS:
+        made = _id_pattern(f"{SYNTHETIC_NAMESPACE}/{SYNTHETIC_ENVS[env_id]['name']}", SYNTHETIC_KINDS)
+        return f"{why}. `sb3-adr datasets synthetic {env_id}` makes {made} instead (scripted policies, not D4RL data)"
+    return (
+        f"{why}. Pick an env with Box spaces, or write episodes of a policy of your own with "
+        "`sb3_adr.datasets.collect_episodes` and `sb3_adr.datasets.write_dataset`"
+    )
+
+
+def _spaces_sac_refuses(env_id: str) -> str | None:
+    """``"Dict observations"`` (or the like) when SB3 SAC cannot train on ``env_id``; ``None`` if it can (or unknown).
+
+    The spaces are set in the env's constructor, not in its registered spec, so the env is built once (quietly: this
+    is an error path, and the envs of the paper build in well under a second) and closed.
+    """
+    try:
+        with _quietly():
+            env = gym.make(env_id)
+            observation_space, action_space = env.observation_space, env.action_space
+            env.close()
+    except Exception:  # an env that cannot be built here: `datasets make` will say why
+        return None
+    refused = [
+        f"{type(space).__name__} {what}"
+        for what, space in (("observations", observation_space), ("actions", action_space))
+        if not isinstance(space, spaces.Box)
+    ]
+    return " and ".join(refused) or None
+
+
+@contextlib.contextmanager
+def _quietly():
+    """Silence warnings and prints (gymnasium-robotics prints a notice to stderr on import) of a lookup."""
+    with (
+        warnings.catch_warnings(),
+        contextlib.redirect_stdout(io.StringIO()),
+        contextlib.redirect_stderr(io.StringIO()),
+    ):
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _prefix_option(prefix: str, namespace: str) -> str:
+    """`` --prefix <prefix>`` for a command whose default prefix is ``namespace``; nothing for the default."""
+    return "" if prefix == namespace else f" --prefix {prefix}"
+
+
+def _id_pattern(stem: str, kinds: Sequence[str]) -> str:
+    return f"{stem}/{{{','.join(kinds)}}}-v0"
+
+
+def _env_id_named(short_name: str) -> str | None:
+    """The newest registered env id whose dataset name is ``short_name`` (``"hopper"`` -> ``"Hopper-v5"``)."""
+    from sb3_adr.envs import register_robotics_envs
+
+    def newest() -> str | None:
+        matches = [spec for spec in gym.registry.values() if _dataset_name_of(spec.id) == short_name]
+        best = max(matches, key=lambda spec: (spec.namespace is None, spec.version or 0), default=None)
+        return None if best is None else best.id
+
+    if newest() is None:
+        with contextlib.suppress(ImportError), _quietly():  # Adroit / Kitchen are registered on first use only
+            register_robotics_envs()
+    return newest()
+
+
+def _dataset_name_of(env_id: str) -> str | None:
+    from sb3_adr.datasets.make import env_short_name
+
+    try:
+        return env_short_name(env_id)
+    except ValueError:  # ids such as "MiniGrid-Empty-5x5-v0" have no dataset name
+        return None
