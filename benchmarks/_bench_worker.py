@@ -90,6 +90,17 @@ def _resolve(task: Task):
     return dataset, demonstrations, env
 
 
+def _fingerprints(dataset, demonstrations) -> dict[str, str]:
+    """What data a run saw, by content (``dataset_fingerprint``): a dataset remade under the same id reads as
+    other data in the records, and report.py flags a task whose runs saw different data."""
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    return {
+        "dataset_fingerprint": dataset_fingerprint(dataset),
+        "demonstrations_fingerprint": dataset_fingerprint(demonstrations),
+    }
+
+
 def _reference(task: Task, dataset) -> tuple[float, float]:
     from sb3_adr.evaluation import reference_scores
 
@@ -132,11 +143,13 @@ def _new_model(job: RunJob | DensityJob, dataset, demonstrations, env, objective
 def train_density(job: DensityJob) -> dict[str, Any]:
     """Train (or find already trained) the estimators of ``job`` and save them for ``density_from=``."""
     info_path = job.path.with_suffix(".json")
-    if job.path.exists():
-        info = json.loads(info_path.read_text()) if info_path.exists() else {}
+    info = json.loads(info_path.read_text()) if job.path.exists() and info_path.exists() else {}
+    if job.path.exists() and info.get("ids", _data_ids(job.task)) == _data_ids(job.task):
         return {"path": str(job.path), "wall_s": info.get("wall_s"), "reused": True}
     log = _RunLog(job.out_dir, f"density__{job.key}")
     try:
+        if job.path.exists():
+            _set_aside(job, info, log)
         dataset, demonstrations, env = _resolve(job.task)
         model = _new_model(job, dataset, demonstrations, env, objective="upper_bound", policy_data="all")
         model.set_logger(log.sb3_logger("density"))
@@ -152,6 +165,8 @@ def train_density(job: DensityJob) -> dict[str, Any]:
             "wall_s": wall_s,
             "weights_wall_s": time.time() - weights_start,
             "density_steps": job.profile.density_steps,
+            "ids": _data_ids(job.task),
+            **_fingerprints(dataset, demonstrations),
         }
         atomic_write_text(info_path, json.dumps(info))
         log.info("saved %s in %.1f s (W in %.1f s)", job.path, wall_s, info["weights_wall_s"])
@@ -159,6 +174,20 @@ def train_density(job: DensityJob) -> dict[str, Any]:
         return {"path": str(job.path), "wall_s": wall_s, "reused": False}
     finally:
         log.close()
+
+
+def _data_ids(task: Task) -> list:
+    """The data a density job (its estimators and W) was trained on."""
+    return [task.dataset, task.demonstrations, task.n_demos]
+
+
+def _set_aside(job: DensityJob, info: dict[str, Any], log: _RunLog) -> None:
+    """Move estimators trained on other data (the task's ids changed since) out of the way, kept, not deleted."""
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    for path in (job.path, job.path.with_suffix(".json"), _weights_path(job)):
+        if path.exists():
+            path.rename(path.with_name(f"{path.name}.other-data-{stamp}"))
+    log.info("%s was trained on %s: set aside (.other-data-%s), training anew", job.path, info.get("ids"), stamp)
 
 
 def _weights_path(job: DensityJob) -> Path:
@@ -170,7 +199,7 @@ def _save_weights(job: DensityJob, weights) -> None:
     frozen, so W is the same for all of them; on a 1M-sample dataset it takes minutes to compute)."""
     import torch
 
-    payload = {"density_weights": weights.cpu(), "ids": [job.task.dataset, job.task.demonstrations, job.task.n_demos]}
+    payload = {"density_weights": weights.cpu(), "ids": _data_ids(job.task)}
     atomic_write(_weights_path(job), lambda tmp: torch.save(payload, tmp))
 
 
@@ -184,7 +213,7 @@ def _load_weights(job: RunJob, model, log: _RunLog) -> None:
     if not path.exists():
         return
     payload = torch.load(path, weights_only=True)
-    if payload.get("ids") != [job.task.dataset, job.task.demonstrations, job.task.n_demos]:
+    if payload.get("ids") != _data_ids(job.task):
         log.info("ignoring %s: it was computed for other data %s", path, payload.get("ids"))
         return
     model.density_weights = payload["density_weights"]
@@ -334,7 +363,8 @@ def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[s
     finally:
         model.logger.close()
         env.close()
-    record = _record(job, state, reference, _action_sample(_predictor(model), demonstrations, job))
+    sample = _action_sample(_predictor(model), demonstrations, job)
+    record = _record(job, state, reference, sample, _fingerprints(dataset, demonstrations))
     log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
     return record
 
@@ -356,7 +386,8 @@ def _train_oracle_run(job: RunJob, log: _RunLog, max_evaluations: int | None) ->
     state, policy_actions = result
     state["settings_hash"] = job.settings_hash
     sample = _save_action_sample(expert_actions, policy_actions, job)
-    record = {**_record(job, state, reference, sample), "engine": "d3rlpy", "d3rlpy_version": state.get("d3rlpy")}
+    data = _fingerprints(dataset, demonstrations)
+    record = {**_record(job, state, reference, sample, data), "engine": "d3rlpy", "d3rlpy_version": state.get("d3rlpy")}
     log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
     return record
 
@@ -427,9 +458,10 @@ def _train_group(group: RunGroup, logs: list[_RunLog]) -> list[dict[str, Any]]:
             model.logger.close()
         env.close()
     records = []
+    data = _fingerprints(dataset, demonstrations)
     for run, model, state, log in zip(runs, models, states, logs):
         sample = _action_sample(_predictor(model), demonstrations, run)
-        record = {**_record(run, state, reference, sample), "stacked_seeds": seeds}
+        record = {**_record(run, state, reference, sample, data), "stacked_seeds": seeds}
         log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
         records.append(record)
     return records
@@ -464,8 +496,10 @@ def _save_action_sample(expert_actions: np.ndarray, policy_actions: np.ndarray, 
     return {"actions_file": str(path.relative_to(job.out_dir)), "demo_action_mse": mse}
 
 
-def _record(job: RunJob, state: dict[str, Any], reference, action_sample: dict[str, Any]) -> dict[str, Any]:
-    """The runs.jsonl line of a finished run."""
+def _record(
+    job: RunJob, state: dict[str, Any], reference, action_sample: dict[str, Any], data: dict[str, str]
+) -> dict[str, Any]:
+    """The runs.jsonl line of a finished run (``data``: the fingerprints of its datasets)."""
     import sb3_adr
 
     profile, task, algorithm = job.profile, job.task, job.algorithm
@@ -499,6 +533,7 @@ def _record(job: RunJob, state: dict[str, Any], reference, action_sample: dict[s
         "domain": task.domain,
         "dataset": task.dataset,
         "demonstrations": task.demonstrations,
+        **data,
         "n_demos": task.n_demos,
         **_algorithm_settings(algorithm),
         "reference": list(reference),

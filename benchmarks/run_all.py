@@ -170,13 +170,33 @@ def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
     )
 
 
+def _same_data(record: dict, task: Task) -> bool:
+    """Whether a record was made on the datasets the task names now, by id (a record without ids counts as the
+    same; contents: ``check_data``)."""
+    ids = (record.get("dataset"), record.get("demonstrations"))
+    return None in ids or ids == (task.dataset, task.demonstrations)
+
+
 def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
-    """Remove runs that already have a record (same key); warn when their settings have changed since."""
+    """Remove runs that already have a record (same key) on the same datasets.
+
+    A record on other datasets (the task's ids were changed, e.g. to the ``-v1`` of datasets remade from another
+    behaviour run) does not count: the run is made again and its new record supersedes the old one in the report
+    (the old line stays in runs.jsonl). Other changed settings (a profile's budget edited) keep the record, with a
+    warning, so that an edit never starts hours of runs unasked.
+    """
     finished = {record.get("key"): record for record in records}
     todo = []
     for run in plan.runs:
         record = finished.get(run.key)
         if record is None:
+            todo.append(run)
+        elif not _same_data(record, run.task):
+            print(
+                f"note: {run.key} is finished on {record.get('dataset')} / {record.get('demonstrations')}; the task "
+                f"now reads {run.task.dataset} / {run.task.demonstrations}: running it again",
+                file=sys.stderr,
+            )
             todo.append(run)
         elif record.get("settings_hash") != run.settings_hash:
             print(

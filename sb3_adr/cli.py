@@ -27,6 +27,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text}")
+    return value
+
+
 def _fraction(text: str) -> float:
     value = float(text)
     if not 0.0 < value < 1.0:
@@ -157,6 +164,7 @@ def _cmd_datasets_make(args: argparse.Namespace) -> int:
         ref_episodes=args.ref_episodes,
         only=only,
         progress=not args.no_progress,
+        version=args.version,
     )
 
 
@@ -227,7 +235,7 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
 
     make = commands.add_parser(
         "make",
-        help="make <prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v0 from a behaviour run",
+        help="make <prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v<N> from a behaviour run",
         description="D4RL recipe: expert = best checkpoint (recorded return), medium = checkpoint nearest "
         "--medium-fraction of the expert's return, medium-replay = replay rows up to the medium checkpoint, "
         "medium-expert = medium + expert, random = uniform actions. Actions from the stochastic policy. "
@@ -240,6 +248,12 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument("--ref-episodes", type=_positive_int, default=100, help="episodes behind the ref scores")
     make.add_argument("--only", default=None, help="comma-separated subset, e.g. medium,expert")
     make.add_argument("--threads", type=_positive_int, default=1, help="torch threads")
+    make.add_argument(
+        "--version",
+        type=_non_negative_int,
+        default=0,
+        help="the -vN of the ids; a new one for datasets from another behaviour run (an id names one dataset)",
+    )
     _add_common_make_args(make, "local")
     make.set_defaults(func=_cmd_datasets_make)
 

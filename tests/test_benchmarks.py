@@ -174,7 +174,10 @@ def test_unknown_task_pattern_is_an_error_that_lists_the_tasks(capsys):
 
 # ------------------------------------------------------------------------------------------------ runs.jsonl
 def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
+    from sb3_adr.datasets.info import dataset_fingerprint
+
     records = _records(first_run)
+    fingerprints = [dataset_fingerprint("tiny/hopper/medium-v0"), dataset_fingerprint("tiny/hopper/expert-v0")]
     assert sorted(r["algorithm"] for r in records) == sorted(ALGORITHMS)
     for record in records:
         updates = [update for update, _ in record["evaluations"]]
@@ -186,6 +189,7 @@ def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
         identity = (record["task"], record["seed"], record["profile"], record["source"])
         assert identity == ("hopper-medium", 0, "smoke", "tiny")
         assert record["wall_s"] > 0 and record["git_commit"] and record["resumed"] == 0
+        assert [record["dataset_fingerprint"], record["demonstrations_fingerprint"]] == fingerprints
         assert (first_run / record["actions_file"]).exists()
         assert (first_run / "logs" / record["key"] / "run.log").exists()
         assert not (first_run / "checkpoints" / record["key"]).exists()  # removed once the record is durable
@@ -213,6 +217,37 @@ def test_rerun_skips_finished_runs(bench, first_run, capsys):
     assert run_all.main(_args(bench, first_run, "--algorithms", *ALGORITHMS)) == 0
     assert "0 runs to do, 4 already finished" in capsys.readouterr().out
     assert (first_run / "runs.jsonl").read_text().count("\n") == lines_before
+
+
+def test_a_record_on_other_datasets_is_run_again_other_settings_are_kept(bench, tmp_path, capsys):
+    """A task that now names other datasets (remade as -v1) reruns its runs; an edited budget does not."""
+    (run,) = _smoke_plan(bench, ["bc_all"], [0], tmp_path).runs
+    same = {"key": run.key, "dataset": run.task.dataset, "demonstrations": run.task.demonstrations}
+    plan = _bench_config.Plan(runs=[run], density_jobs=[])
+    assert run_all.drop_finished(plan, [{**same, "settings_hash": run.settings_hash}])[1] == 1
+    assert run_all.drop_finished(plan, [{**same, "settings_hash": "0" * 12}])[1] == 1
+    assert "kept as it is" in capsys.readouterr().err
+    older = {**same, "dataset": "tiny/hopper/medium-v1", "settings_hash": "0" * 12}
+    todo, n_finished = run_all.drop_finished(plan, [older])
+    assert n_finished == 0 and todo.runs == [run]
+    assert "running it again" in capsys.readouterr().err
+    assert run_all.drop_finished(plan, [{"key": run.key, "settings_hash": run.settings_hash}])[1] == 1
+
+
+def test_estimators_of_other_data_are_set_aside_not_reused(bench, tmp_path):
+    import dataclasses
+
+    (job,) = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path).density_jobs
+    assert _bench_worker.train_density(job)["reused"] is False
+    assert _bench_worker.train_density(job)["reused"] is True
+    info = json.loads(job.path.with_suffix(".json").read_text())
+    assert info["ids"] == ["tiny/hopper/medium-v0", "tiny/hopper/expert-v0", 2]
+    assert len(info["dataset_fingerprint"]) == 16
+    other_task = dataclasses.replace(job.task, dataset="tiny/hopper/expert-v0")
+    assert _bench_worker.train_density(dataclasses.replace(job, task=other_task))["reused"] is False
+    kept = sorted(p.name.split(".other-data-")[0] for p in job.path.parent.glob("*.other-data-*"))
+    assert kept == sorted(job.path.with_suffix(suffix).name for suffix in (".pt", ".json", ".weights.pt"))
+    assert json.loads(job.path.with_suffix(".json").read_text())["ids"][0] == "tiny/hopper/expert-v0"
 
 
 def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, first_run, tmp_path):

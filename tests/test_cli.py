@@ -204,6 +204,13 @@ def test_datasets_make_whole_chain(tiny_run, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["total_steps"] == kept and info["ref_min_score"] == pytest.approx(ref_min)
 
+    # --version: datasets of another behaviour run get new ids; the v0 ones stay as they were.
+    v0_description = minari.load_dataset("local/hopper/expert-v0").storage.metadata["description"]
+    assert main([*argv, "--no-progress", "--version", "1", "--only", "expert", "--seed", "1"]) == 0
+    assert "expert: local/hopper/expert-v1" in capsys.readouterr().out
+    assert minari.load_dataset("local/hopper/expert-v1").storage.metadata["description"] != v0_description
+    assert minari.load_dataset("local/hopper/expert-v0").storage.metadata["description"] == v0_description
+
 
 def test_datasets_make_rejects_unknown_kinds(tiny_run):
     with pytest.raises(SystemExit, match="unknown dataset kind"):

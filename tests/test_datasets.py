@@ -173,3 +173,37 @@ def test_adroit_success_info_round_trips(minari_root):
     assert episode.infos["success"].shape == (201,)
     metadata = json.loads((datasets_root() / "synthetic/door/test-v0/data/metadata.json").read_text())
     assert metadata["ref_max_score"] == pytest.approx(2880.57)
+
+
+def test_fingerprint_tells_data_apart_not_files(minari_root):
+    """Same episodes written twice (other ids, other files, other times): same fingerprint; any change in the
+    data or the reference scores: another."""
+    import copy
+
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    episodes = collect_episodes("Hopper-v5", None, n_transitions=200, seed=0)
+    common = dict(env_id="Hopper-v5", ref_min_score=-20.0, description="test", algorithm_name="random")
+    first = write_dataset("local/hopper/a-v0", episodes, ref_max_score=3000.0, **common)
+    again = write_dataset("local/hopper/b-v0", copy.deepcopy(episodes), ref_max_score=3000.0, **common)
+    fingerprint = dataset_fingerprint(first)
+    assert len(fingerprint) == 16 and dataset_fingerprint(again) == fingerprint
+    assert dataset_fingerprint("local/hopper/a-v0") == fingerprint
+
+    changed = copy.deepcopy(episodes)
+    changed[-1].actions[-1, 0] += 1e-3
+    assert dataset_fingerprint(write_dataset("local/hopper/c-v0", changed, ref_max_score=3000.0, **common)) != (
+        fingerprint
+    )
+    rescored = write_dataset("local/hopper/d-v0", copy.deepcopy(episodes), ref_max_score=3001.0, **common)
+    assert dataset_fingerprint(rescored) != fingerprint
+
+
+def test_fingerprint_reads_dict_observations(minari_root):
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    episodes = collect_episodes("FrankaKitchen-v1", None, n_transitions=300, seed=0)
+    dataset = write_dataset(
+        "synthetic/kitchen/fp-v0", episodes, env_id="FrankaKitchen-v1", description="test", algorithm_name="random"
+    )
+    assert len(dataset_fingerprint(dataset)) == 16

@@ -22,6 +22,13 @@ def test_env_short_name(env_id, name):
     assert dataset_ids(env_id)["medium-replay"] == f"local/{name}/medium-replay-v0"
 
 
+def test_dataset_ids_carry_the_version():
+    assert dataset_ids("Ant-v5", version=1)["medium-expert"] == "local/ant/medium-expert-v1"
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="version"):
+            dataset_ids("Ant-v5", version=bad)
+
+
 def test_choose_checkpoints_best_and_nearest_fraction():
     records = [{"steps": s, "mean_return": r} for s, r in [(1, 100.0), (2, 900.0), (3, 1300.0), (4, 3000.0), (5, 2900)]]
     medium, expert = choose_checkpoints(records, 1 / 3)

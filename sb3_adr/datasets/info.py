@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -39,6 +41,44 @@ def list_datasets(prefix: str | None = None) -> list[dict[str, Any]]:
     ]
 
 
+FINGERPRINT_FIELDS = ("observations", "actions", "rewards", "terminations", "truncations")
+
+
+def _hash_array(digest: Any, value: Any) -> None:
+    """Feed an episode field to ``digest``: dtype, shape and bytes of each array (dict spaces key by key)."""
+    if isinstance(value, dict):
+        for key in sorted(value):
+            digest.update(key.encode())
+            _hash_array(digest, value[key])
+        return
+    array = np.ascontiguousarray(value)
+    digest.update(f"{array.dtype.str}{array.shape}".encode())
+    digest.update(array.tobytes())
+
+
+def dataset_fingerprint(dataset: Any) -> str:
+    """A short hash of what a dataset holds: every episode's observations, actions, rewards, terminations and
+    truncations, in order, and the reference scores.
+
+    A Minari id is only a name: a dataset remade under the same id (on another machine, from another behaviour
+    run) holds other data. ``benchmarks/run_all.py`` stores this with each result so that results on different
+    data under one id are told apart. Equal fingerprints mean equal data; timestamps and file layout do not count.
+
+    :param dataset: a ``minari.MinariDataset`` or the id of a local one
+    :return: 16 hex digits of a SHA-256
+    """
+    if isinstance(dataset, str):
+        dataset = minari.load_dataset(dataset)
+    metadata = dataset.storage.metadata
+    digest = hashlib.sha256()
+    digest.update(json.dumps([metadata.get("ref_min_score"), metadata.get("ref_max_score")]).encode())
+    for episode in dataset.iterate_episodes():
+        for field in FINGERPRINT_FIELDS:
+            digest.update(field.encode())
+            _hash_array(digest, getattr(episode, field))
+    return digest.hexdigest()[:16]
+
+
 def dataset_info(dataset_id: str) -> dict[str, Any]:
     """Sizes, episode returns and reference scores of a local dataset.
 
@@ -46,7 +86,8 @@ def dataset_info(dataset_id: str) -> dict[str, Any]:
     :return: dict with ``id``, ``env_id``, ``total_steps``, ``total_episodes``, ``episode_length`` (mean),
         ``return_mean`` / ``return_std`` / ``return_min`` / ``return_max``, ``normalized_return_mean`` (x100, when
         reference scores are present), ``ref_min_score``, ``ref_max_score``, ``num_episodes_average_score``,
-        ``observation_space``, ``action_space``, ``bytes`` on disk, ``description``
+        ``observation_space``, ``action_space``, ``bytes`` on disk, ``fingerprint`` (``dataset_fingerprint``),
+        ``description``
     """
     try:
         dataset = minari.load_dataset(dataset_id)
@@ -75,6 +116,7 @@ def dataset_info(dataset_id: str) -> dict[str, Any]:
         "action_space": str(dataset.action_space),
         "algorithm_name": metadata.get("algorithm_name"),
         "bytes": _folder_bytes(datasets_root() / dataset_id),
+        "fingerprint": dataset_fingerprint(dataset),
         "description": metadata.get("description"),
     }
     if returns.size and info["ref_min_score"] is not None and info["ref_max_score"] is not None:

@@ -50,15 +50,23 @@ def env_short_name(env_id: str) -> str:
     return match.group(1).lower()
 
 
-def dataset_ids(env_id: str, prefix: str = "local", kinds: Sequence[str] = DATASET_KINDS) -> dict[str, str]:
-    """The ids ``<prefix>/<env>/<kind>-v0`` of the recipe's datasets.
+def dataset_ids(
+    env_id: str, prefix: str = "local", kinds: Sequence[str] = DATASET_KINDS, version: int = 0
+) -> dict[str, str]:
+    """The ids ``<prefix>/<env>/<kind>-v<version>`` of the recipe's datasets.
+
+    A Minari id names one dataset for good: datasets made from another behaviour run take a new ``version``, so
+    that results recorded on the old ones are never read as results on the new ones.
 
     :param env_id: Gymnasium env id
     :param prefix: namespace
     :param kinds: dataset kinds
+    :param version: dataset version (the ``-vN`` suffix)
     :return: ``{kind: dataset_id}``
     """
-    ids = {kind: f"{prefix.strip('/')}/{env_short_name(env_id)}/{kind}-v0" for kind in kinds}
+    if isinstance(version, bool) or not isinstance(version, int) or version < 0:
+        raise ValueError(f"version must be an integer >= 0 (the -vN of the dataset ids), got {version!r}")
+    ids = {kind: f"{prefix.strip('/')}/{env_short_name(env_id)}/{kind}-v{version}" for kind in kinds}
     for dataset_id in ids.values():
         validate_dataset_id(dataset_id)
     return ids
@@ -176,7 +184,7 @@ def _refuse_existing(ids: dict[str, str], force: bool) -> None:
     if existing and not force:
         raise FileExistsError(
             f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
-            "or use --prefix / --only"
+            "or use --prefix / --version / --only"
         )
 
 
@@ -192,8 +200,9 @@ def make_datasets(
     ref_episodes: int = 100,
     only: Sequence[str] | None = None,
     progress: bool = False,
+    version: int = 0,
 ) -> dict[str, str]:
-    """Make ``<prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v0`` from a behaviour run.
+    """Make ``<prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v<version>`` from a behaviour run.
 
     :param env_id: Gymnasium env id of the run, e.g. ``"Hopper-v5"``
     :param from_dir: run folder (``sac_<steps>.zip``, ``checkpoints.jsonl``, ``replay_<start>_<end>.npz``)
@@ -205,6 +214,7 @@ def make_datasets(
     :param ref_episodes: episodes behind ``ref_min_score`` and ``ref_max_score``
     :param only: subset of the kinds to make (default all five)
     :param progress: progress bars
+    :param version: the ``-vN`` of the ids: a new one for datasets from another behaviour run (``dataset_ids``)
     :return: ``{kind: dataset_id}`` of the datasets made
     """
     kinds = list(DATASET_KINDS if only is None else only)
@@ -216,7 +226,7 @@ def make_datasets(
     run_dir = Path(from_dir)
     records = read_checkpoints(run_dir)
     medium, expert = choose_checkpoints(records, medium_fraction)
-    ids = dataset_ids(env_id, prefix, kinds)
+    ids = dataset_ids(env_id, prefix, kinds, version)
     _refuse_existing(ids, force)
     start = time.time()
     th.manual_seed(seed)
