@@ -60,6 +60,53 @@ def latest_records(records: Records) -> Records:
     return list({record_key(record): record for record in records}.values())
 
 
+def _data(record: dict) -> tuple[Any, Any]:
+    return record.get("dataset"), record.get("demonstrations")
+
+
+def _fingerprints(record: dict) -> tuple[Any, Any]:
+    return record.get("dataset_fingerprint"), record.get("demonstrations_fingerprint")
+
+
+def same_data(a: dict, b: dict) -> bool:
+    """Whether two records saw the same datasets: same ids and, where both carry them, same fingerprints
+    (records written before fingerprints were recorded count as the same data as their ids)."""
+    fa, fb = _fingerprints(a), _fingerprints(b)
+    return _data(a) == _data(b) and (None in fa or None in fb or fa == fb)
+
+
+def split_by_data(records: Records) -> tuple[Records, Records]:
+    """(kept, left out): per (profile, source, task), the records on the data of its most recent run, and those on
+    other data (the task's datasets were remade since, e.g. as ``-v1``): one table row never mixes two datasets."""
+
+    def task_of(record: dict) -> tuple:
+        return record["profile"], record.get("source"), record["task"]
+
+    newest: dict[tuple, dict] = {}
+    for record in records:
+        current = newest.get(task_of(record))
+        if current is None or record.get("finished_at", "") >= current.get("finished_at", ""):
+            newest[task_of(record)] = record
+    kept = [record for record in records if same_data(record, newest[task_of(record)])]
+    left_out = [record for record in records if not same_data(record, newest[task_of(record)])]
+    return kept, left_out
+
+
+def left_out_note(left_out: Records) -> list[str]:
+    """The line saying which runs ``split_by_data`` left out, and why (none: no line)."""
+    if not left_out:
+        return []
+    counts: dict[tuple, int] = defaultdict(int)
+    for record in left_out:
+        counts[(record["task"], *_data(record))] += 1
+    parts = [f"{task}: {n} on `{dataset}` / `{demos}`" for (task, dataset, demos), n in sorted(counts.items())]
+    return [
+        f"- **Left out**: {len(left_out)} runs on data their task no longer reads ({'; '.join(parts)}): the task "
+        "was run since on other datasets (remade, see docs/datasets.md), and a table row never mixes two datasets. "
+        "The records stay in runs.jsonl."
+    ]
+
+
 def budget_id(budget: dict[str, Any]) -> str:
     """A budget as canonical JSON (a record's, or ``Profile.budget()``: tuples and lists write the same)."""
     return json.dumps(budget, sort_keys=True)
@@ -186,7 +233,7 @@ def overview_table(config: Config, tasks: dict[str, dict[str, Records]], key: st
 def summary_markdown(records: Records, profile: str, source: str, config: Config | None = None) -> str:
     """The small table ``run_all.py`` prints and saves as ``<out>/summary.md``."""
     config = config or load_config()
-    groups = group_records(records)
+    groups = group_records(split_by_data(latest_records(records))[0])
     keys = [k for k in groups if k[:2] == (profile, source)]
     current = current_budget_id(config, profile)
     earlier = []
@@ -715,19 +762,33 @@ def planned_runs(config: Config, profile: str, source: str) -> list[tuple[str, s
     return [(run.task.name, run.algorithm.name, run.seed) for run in plan.runs]
 
 
+def planned_data(config: Config, profile: str, source: str) -> dict[str, tuple[str, str]]:
+    """``{task: (dataset, demonstrations)}``: the ids each planned task reads now."""
+    plan, _, _ = select_plan(config, profile, source=source)
+    return {run.task.name: (run.task.dataset, run.task.demonstrations) for run in plan.runs}
+
+
 def _progress(config: Config, profile: str, source: str, tasks: dict[str, dict[str, Records]]) -> list[str]:
     """How much of the profile's plan these records cover, and per task which runs are still missing."""
     try:
         planned = planned_runs(config, profile, source)
     except ConfigError:  # a source the profile's task lists do not define (e.g. a test's own suite)
         return []
-    done = {(t, a, r["seed"]) for t, algorithms in tasks.items() for a, runs in algorithms.items() for r in runs}
+    data = planned_data(config, profile, source)
+    runs = [(t, a, r) for t, algorithms in tasks.items() for a, runs in algorithms.items() for r in runs]
+    done = {(t, a, r["seed"]) for t, a, r in runs if _data(r) == data.get(t, _data(r))}
+    elsewhere = sum(_data(r) != data.get(t, _data(r)) for t, _, r in runs)
     missing: dict[str, dict[int, list[str]]] = defaultdict(lambda: defaultdict(list))
     for task, algorithm, seed in planned:
         if (task, algorithm, seed) not in done:
             missing[task][seed].append(algorithm)
     finished = len(planned) - sum(len(a) for seeds in missing.values() for a in seeds.values())
     lines = [f"**Progress**: {finished} of the {len(planned)} runs this profile plans on `{source}` are finished."]
+    if elsewhere:
+        lines[0] += (
+            f" ({elsewhere} runs in the tables below are on other datasets than their task names now and are not "
+            "counted: run_all.py runs them again on the new data.)"
+        )
     if not missing:
         return [*lines, ""]
     lines[0] += " Still to run:"
@@ -890,8 +951,10 @@ def commit_summary(records: Records) -> str:
     return summary
 
 
-def results_markdown(records: Records, config: Config, results_path: Path, out: Path, options) -> str:
-    """The whole of docs/results.md."""
+def results_markdown(
+    records: Records, config: Config, results_path: Path, out: Path, options, left_out: Records = ()
+) -> str:
+    """The whole of docs/results.md (``left_out``: records ``split_by_data`` kept out of the tables)."""
     img_dir = out / "img"
     img_dir.mkdir(parents=True, exist_ok=True)
     info = machine()
@@ -921,6 +984,7 @@ def results_markdown(records: Records, config: Config, results_path: Path, out: 
         "ones): context, not a like-for-like comparison.",
         *_alias_notes(config, records),
         _oracle_note(config, records),
+        *left_out_note(list(left_out)),
         "",
     ]
     out_dir = results_path.parent
@@ -959,6 +1023,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         records = [r for r in records if r["profile"] in options.profile]
     if options.source:
         records = [r for r in records if r.get("source") in options.source]
+    records, left_out = split_by_data(records)
     if not records:
         print(
             f"report.py: no finished runs in {results_path} (for the selection): run benchmarks/run_all.py first "
@@ -968,7 +1033,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 1
     out = Path(options.out)
-    text = results_markdown(records, load_config(options.config_dir), results_path, out, options)
+    text = results_markdown(records, load_config(options.config_dir), results_path, out, options, left_out)
     atomic_write_text(out / "results.md", text)
     print(f"wrote {out / 'results.md'} and figures in {out / 'img'}/ from {len(records)} runs")
     return 0

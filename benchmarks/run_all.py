@@ -21,6 +21,7 @@ from __future__ import annotations
 # ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
 import argparse
 import os
+import re
 import shlex
 import shutil
 import sys
@@ -134,11 +135,41 @@ def prepare_datasets(tasks: list[Task], progress: bool = True) -> tuple[list[Tas
             _make_datasets(task, progress)
             missing = _missing_ids(task)
         if missing:
-            hint = (task.hint or "").format(env_id=task.env_id, dataset_id=missing[0])
+            version = re.search(r"-v(\d+)$", missing[0])
+            version_option = f" --version {int(version[1])}" if version and int(version[1]) else ""
+            hint = (task.hint or "").format(env_id=task.env_id, dataset_id=missing[0], version_option=version_option)
             skipped[task.name] = f"missing dataset(s) {missing}" + (f": {hint}" if hint else "")
             continue
         ready.append(task)
     return ready, skipped
+
+
+def changed_data(tasks: list[Task], records: list[dict]) -> dict[str, str]:
+    """Tasks whose datasets now hold other data than when their recorded runs saw them (the records'
+    ``dataset_fingerprint``), and why: running more of them would put results on two datasets under one name."""
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    changed = {}
+    for task in tasks:
+        seen = {
+            (record["dataset_fingerprint"], record.get("demonstrations_fingerprint"))
+            for record in records
+            if record.get("dataset_fingerprint")
+            and (record.get("task"), record.get("source")) == (task.name, task.source)
+            and _same_data(record, task)
+        }
+        if not seen:
+            continue
+        now = (dataset_fingerprint(task.dataset), dataset_fingerprint(task.demonstrations))
+        if seen - {now}:
+            was = ", ".join(" / ".join(str(f) for f in pair) for pair in sorted(seen - {now}, key=str))
+            changed[task.name] = (
+                f"its datasets {task.dataset} / {task.demonstrations} hold other data (fingerprints "
+                f"{now[0]} / {now[1]}) than its recorded runs saw ({was}); more runs would mix the two. Remake "
+                "the data the runs saw, or give the new datasets a new version (`sb3-adr datasets make --version N`) "
+                "and name them in the task list, or use another --out"
+            )
+    return changed
 
 
 # ------------------------------------------------------------------------------------------------ planning
@@ -291,7 +322,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
         tasks = list({run.task.name: run.task for run in plan.runs}.values())
         ready, missing = prepare_datasets(tasks, progress=not args.no_progress)
-        plan, skipped = restrict_plan(plan, ready), {**skipped, **missing}
+        changed = changed_data(ready, read_records(runs_path))
+        ready = [task for task in ready if task.name not in changed]
+        plan, skipped = restrict_plan(plan, ready), {**skipped, **missing, **changed}
     plan, no_oracle = drop_unavailable_oracles(plan)
     skipped.update(no_oracle)
     for name, reason in skipped.items():

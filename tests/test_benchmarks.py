@@ -106,7 +106,10 @@ def test_configs_define_the_papers_tasks_and_budgets():
     assert len(gym) == 12 and len(config.suites["adroit"]) == 8 and len(config.suites["kitchen"]) == 3
     for name in gym:
         local, minari = config.tasks[(name, "local")], config.tasks[(name, "minari")]
-        assert local.n_demos == 5 and local.demonstrations.endswith("/expert-v0") and local.unavailable is None
+        assert local.n_demos == 5 and local.unavailable is None
+        # walker2d and ant read -v1: datasets remade from new behaviour runs (benchmarks/configs/gym_mujoco.yaml)
+        version = "v1" if name.startswith(("walker2d", "ant")) else "v0"
+        assert local.demonstrations.endswith(f"/expert-{version}") and local.dataset.endswith(f"-{version}")
         assert (minari.unavailable is None) == name.endswith("-medium")
         assert local.paper_objective == ("weighted" if name == "halfcheetah-medium-replay" else "upper_bound")
     door = config.tasks[("door-human", "minari")]
@@ -157,7 +160,7 @@ def test_dry_run_of_the_paper_profile_marks_tasks_missing_from_the_official_remo
 def test_missing_local_dataset_is_skipped_with_how_to_make_it(bench, tmp_path, capsys):
     args = ["--profile", "smoke", "--source", "local", "--tasks", "walker2d-medium", "--out", str(tmp_path)]
     assert run_all.main([*args, "--no-progress"]) == 0
-    assert "sb3-adr datasets make Walker2d-v5" in capsys.readouterr().out
+    assert "`sb3-adr datasets make Walker2d-v5 --from runs/behavior/Walker2d-v5 --version 1`" in capsys.readouterr().out
 
 
 def test_a_source_the_profiles_tasks_lack_says_to_pass_tasks(capsys):
@@ -232,6 +235,20 @@ def test_a_record_on_other_datasets_is_run_again_other_settings_are_kept(bench, 
     assert n_finished == 0 and todo.runs == [run]
     assert "running it again" in capsys.readouterr().err
     assert run_all.drop_finished(plan, [{"key": run.key, "settings_hash": run.settings_hash}])[1] == 1
+
+
+def test_a_task_whose_data_changed_under_its_id_is_skipped_with_the_fix(bench, first_run, tmp_path, capsys):
+    (record, *_) = _records(first_run)
+    out = tmp_path / "out"
+    out.mkdir()
+    _bench_io.append_record(out / "runs.jsonl", {**record, "dataset_fingerprint": "0" * 16})
+    assert run_all.main(_args(bench, out, "--algorithms", "bc_demos")) == 0
+    printed = capsys.readouterr().out
+    assert "skipping hopper-medium: its datasets tiny/hopper/medium-v0" in printed and "--version N" in printed
+    assert "0 runs to do" in printed and len(_records(out)) == 1
+    # The same record with the fingerprints of the data as it is: the task runs.
+    (task,) = _bench_config.select_tasks(_bench_config.load_config(extra_suites=[bench["suite"]]), "tiny", ["hopper-*"])
+    assert run_all.changed_data([task], [record]) == {}
 
 
 def test_estimators_of_other_data_are_set_aside_not_reused(bench, tmp_path):

@@ -256,7 +256,7 @@ def test_missing_local_only_dataset_names_the_command_that_makes_it(empty_minari
         ("embedded/hopper/medium-replay-v0", "`sb3-adr datasets embedded` makes"),
         ("synthetic/kitchen/expert-v0", "synthetic/kitchen/{scripted,noisy,random}-v0"),
         ("local/hoper/medium-v0", "no registered env is named 'hoper'"),
-        ("local/hopper/medium-v1", "local/<env>/{random,medium,medium-replay,medium-expert,expert}-v0"),
+        ("local/hopper/meduim-v1", "local/<env>/{random,medium,medium-replay,medium-expert,expert}-vN"),
     ],
 )
 def test_mistyped_local_only_id_says_no_command_makes_it(empty_minari_root, dataset_id, made):
@@ -271,6 +271,7 @@ def test_mistyped_local_only_id_says_no_command_makes_it(empty_minari_root, data
     "dataset_id, command",
     [
         ("local/mine/hopper/medium-v0", "`sb3-adr datasets make Hopper-v5 --from BEHAVIOR_DIR --prefix local/mine`"),
+        ("local/walker2d/expert-v1", "`sb3-adr datasets make Walker2d-v5 --from BEHAVIOR_DIR --version 1`"),
         ("embedded/x/hopper/expert-v0", "`sb3-adr datasets embedded --prefix embedded/x`"),
         ("synthetic/a/b/door/noisy-v0", "`sb3-adr datasets synthetic AdroitHandDoor-v1 --prefix synthetic/a/b`"),
         ("synthetic/mine/reach/mixed-v0", "make_target_reach_datasets(prefix='synthetic/mine/reach')"),

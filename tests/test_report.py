@@ -190,7 +190,9 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     planned = report.planned_runs(CONFIG, "standard", "local")
     assert len(planned) == 12 * 4 * 8  # Gym-MuJoCo x seeds {0, 2, 4, 6} x (7 imitation algorithms + IQL oracle)
     skipped = {("hopper-medium", "bc_demos", 6)} | {("ant-medium", a, s) for _, a, s in planned[:8] for s in (2, 4)}
-    records = [_record(t, a, s, 1.0) for t, a, s in planned if (t, a, s) not in skipped]
+    data = report.planned_data(CONFIG, "standard", "local")
+    ids = {task: {"dataset": d, "demonstrations": demos} for task, (d, demos) in data.items()}
+    records = [_record(t, a, s, 1.0, **ids[t]) for t, a, s in planned if (t, a, s) not in skipped]
     lines = report._progress(CONFIG, "standard", "local", _tasks(records))
     assert (
         lines[0]
@@ -199,6 +201,10 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     assert "- hopper-medium: seed 6 (bc_demos)" in lines
     assert "- ant-medium: seeds 2, 4 (every algorithm)" in lines
     assert report._progress(CONFIG, "standard", "no-such-source", _tasks(records)) == []
+    # A run on datasets its task no longer names (remade since) is still to do.
+    records[0] = {**records[0], "dataset": records[0]["dataset"].replace("-v0", "-v9")}
+    lines = report._progress(CONFIG, "standard", "local", _tasks(records))
+    assert lines[0].startswith(f"**Progress**: {384 - 18} of the 384") and "(1 runs in the tables" in lines[0]
 
 
 def test_commits_are_listed_once_each_with_their_run_counts():
@@ -230,3 +236,37 @@ def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
         ("adr_upper_bound", "bc_all"),
         ("adr_density_ratio", "bc_all"),
     ]
+
+
+def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data():
+    """Seeds 0 and 2 on v0, then seed 0 again on v1 (same key: latest_records keeps it): seed 2's v0 run is left
+    out of the tables and named in the note, not averaged with the v1 run."""
+    v1 = {"dataset": "local/walker2d/medium-expert-v1", "demonstrations": "local/walker2d/expert-v1"}
+    old = [
+        _record("walker2d-medium-expert", "bc_all", seed, 10.0, finished_at=f"2026-12-14T0{seed}:00:00+0000")
+        for seed in (0, 2)
+    ]
+    new = _record("walker2d-medium-expert", "bc_all", 0, 50.0, finished_at="2026-12-16T10:00:00+0000", **v1)
+    other_task = _record("hopper-medium", "bc_all", 0, 30.0, finished_at="2026-12-13T00:00:00+0000")
+    kept, left_out = report.split_by_data(report.latest_records([*old, other_task, new]))
+    assert [(r["task"], r["seed"], r["final_score"]) for r in kept] == [
+        ("walker2d-medium-expert", 0, 50.0),
+        ("hopper-medium", 0, 30.0),
+    ]
+    assert [(r["seed"], r["dataset"]) for r in left_out] == [(2, "local/hopper/medium-v0")]
+    (note,) = report.left_out_note(left_out)
+    assert "1 runs on data their task no longer reads (walker2d-medium-expert: 1 on `local/hopper/medium-v0`" in note
+    assert report.left_out_note([]) == []
+
+
+def test_same_ids_with_other_fingerprints_are_other_data_but_a_missing_fingerprint_is_not():
+    a = _record(
+        "hopper-medium", "bc_all", 0, 1.0, finished_at="1", dataset_fingerprint="a", demonstrations_fingerprint="d"
+    )
+    b = _record(
+        "hopper-medium", "bc_all", 2, 2.0, finished_at="2", dataset_fingerprint="b", demonstrations_fingerprint="d"
+    )
+    unknown = _record("hopper-medium", "bc_all", 4, 3.0, finished_at="0")
+    assert report.same_data(a, unknown) and report.same_data(unknown, b) and not report.same_data(a, b)
+    kept, left_out = report.split_by_data([a, b, unknown])
+    assert [r["seed"] for r in kept] == [2, 4] and [r["seed"] for r in left_out] == [0]

@@ -10,8 +10,11 @@ defaults:
   n_demos: 5
   paper_objective: upper_bound
 hints:
-  local: "make it with `sb3-adr datasets make {env_id} --from runs/behavior/{env_id}` (see `sb3-adr behavior train`)"
+  local: "make it with `sb3-adr datasets make {env_id} --from runs/behavior/{env_id}{version_option}` (see `sb3-adr behavior train`)"
   minari: "download it with `minari download {dataset_id}` (needs network and minari[hf])"
+# walker2d and ant read -v1: their -v0 datasets (and the behaviour runs they came from) were lost with the machine
+# that made them on 2026-12-16; the -v1 ones are made from new behaviour runs (docs/datasets.md). Records on -v0
+# stay in runs.jsonl; run_all.py runs those tasks again on -v1 and report.py never mixes the two.
 tasks:
   hopper-medium:
     env_id: Hopper-v5
@@ -40,25 +43,25 @@ tasks:
     minari: {unavailable: no mujoco/halfcheetah/medium-expert dataset on the official Minari remote}
   walker2d-medium:
     env_id: Walker2d-v5
-    local: {dataset: local/walker2d/medium-v0, demonstrations: local/walker2d/expert-v0}
+    local: {dataset: local/walker2d/medium-v1, demonstrations: local/walker2d/expert-v1}
     minari: {dataset: mujoco/walker2d/medium-v0, demonstrations: mujoco/walker2d/expert-v0}
   walker2d-medium-replay:
     env_id: Walker2d-v5
-    local: {dataset: local/walker2d/medium-replay-v0, demonstrations: local/walker2d/expert-v0}
+    local: {dataset: local/walker2d/medium-replay-v1, demonstrations: local/walker2d/expert-v1}
     minari: {unavailable: no mujoco/walker2d/medium-replay dataset on the official Minari remote}
   walker2d-medium-expert:
     env_id: Walker2d-v5
-    local: {dataset: local/walker2d/medium-expert-v0, demonstrations: local/walker2d/expert-v0}
+    local: {dataset: local/walker2d/medium-expert-v1, demonstrations: local/walker2d/expert-v1}
     minari: {unavailable: no mujoco/walker2d/medium-expert dataset on the official Minari remote}
   ant-medium:
     env_id: Ant-v5
-    local: {dataset: local/ant/medium-v0, demonstrations: local/ant/expert-v0}
+    local: {dataset: local/ant/medium-v1, demonstrations: local/ant/expert-v1}
     minari: {dataset: mujoco/ant/medium-v0, demonstrations: mujoco/ant/expert-v0}
   ant-medium-replay:
     env_id: Ant-v5
-    local: {dataset: local/ant/medium-replay-v0, demonstrations: local/ant/expert-v0}
+    local: {dataset: local/ant/medium-replay-v1, demonstrations: local/ant/expert-v1}
     minari: {unavailable: no mujoco/ant/medium-replay dataset on the official Minari remote}
   ant-medium-expert:
     env_id: Ant-v5
-    local: {dataset: local/ant/medium-expert-v0, demonstrations: local/ant/expert-v0}
+    local: {dataset: local/ant/medium-expert-v1, demonstrations: local/ant/expert-v1}
     minari: {unavailable: no mujoco/ant/medium-expert dataset on the official Minari remote}

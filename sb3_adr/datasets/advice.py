@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import re
 import warnings
 from collections.abc import Callable, Sequence
 
@@ -41,7 +42,8 @@ def local_dataset_advice(dataset_id: str) -> str | None:
         return None
     prefix = "/".join([namespace, *rest[:-2]])
     name = rest[-2] if len(rest) > 1 else None
-    usage, made, ways_to_make = _local_only_makers(name)[namespace]
+    version = re.fullmatch(r".+-v(\d+)", rest[-1])
+    usage, made, ways_to_make = _local_only_makers(name, int(version[1]) if version else 0)[namespace]
     ways = ways_to_make(prefix)
     if dataset_id in ways:
         return f"{namespace}/ datasets are made locally, never downloaded: {ways[dataset_id]}."
@@ -55,10 +57,13 @@ def local_dataset_advice(dataset_id: str) -> str | None:
     )
 
 
-def _local_only_makers(env_name: str | None) -> dict[str, tuple[str, str, Callable[[str], dict[str, str]]]]:
+def _local_only_makers(
+    env_name: str | None, version: int = 0
+) -> dict[str, tuple[str, str, Callable[[str], dict[str, str]]]]:
     """``{namespace: (usage, ids it makes under <prefix>, ways(prefix) -> {id: how to make it})}``.
 
     :param env_name: the ``<env>`` part of the id: ``datasets make`` makes ids for the env of that name only
+    :param version: the ``-vN`` of the id: ``datasets make --version N`` makes it
     """
     from sb3_adr.datasets.embedded import EMBEDDED_KINDS
     from sb3_adr.datasets.make import DATASET_KINDS
@@ -66,14 +71,17 @@ def _local_only_makers(env_name: str | None) -> dict[str, tuple[str, str, Callab
 
     synthetic = [_id_pattern(f"<prefix>/{config['name']}", SYNTHETIC_KINDS) for config in SYNTHETIC_ENVS.values()]
     synthetic.append(_id_pattern(_target_reach_prefix("<prefix>"), _TARGET_REACH_KINDS))
-    local = _id_pattern("<prefix>/<env>", DATASET_KINDS) + ", <env> the lower-case name of a Gymnasium env"
+    local = (
+        _id_pattern("<prefix>/<env>", DATASET_KINDS)[: -len("-v0")]
+        + "-vN, <env> the lower-case name of a Gymnasium env, N its --version (default 0)"
+    )
     return {
         EMBEDDED_NAMESPACE: ("sb3-adr datasets embedded", _id_pattern("<prefix>/hopper", EMBEDDED_KINDS), _embedded),
         SYNTHETIC_NAMESPACE: ("sb3-adr datasets synthetic ENV_ID", ", ".join(synthetic), _synthetic),
         LOCAL_NAMESPACE: (
             "sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR",
             local,
-            functools.partial(_made_from_a_behavior_run, env_name=env_name),
+            functools.partial(_made_from_a_behavior_run, env_name=env_name, version=version),
         ),
     }
 
@@ -109,8 +117,9 @@ def _target_reach_prefix(prefix: str) -> str:
     return f"{prefix}/{TARGET_REACH_PREFIX.rsplit('/', 1)[-1]}"
 
 
-def _made_from_a_behavior_run(prefix: str, env_name: str | None) -> dict[str, str]:
-    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``<prefix>/<env>/<kind>-v0`` for a registered env."""
+def _made_from_a_behavior_run(prefix: str, env_name: str | None, version: int = 0) -> dict[str, str]:
+    """``sb3-adr datasets make ENV_ID --from BEHAVIOR_DIR``: ``<prefix>/<env>/<kind>-v<version>`` for a
+    registered env."""
     from sb3_adr.datasets.make import dataset_ids
 
     env_id = None if env_name is None else _env_id_named(env_name)
@@ -118,14 +127,15 @@ def _made_from_a_behavior_run(prefix: str, env_name: str | None) -> dict[str, st
         return {}
     refused = _spaces_sac_refuses(env_id)
     if refused is None:
-        command = f"sb3-adr datasets make {env_id} --from BEHAVIOR_DIR{_prefix_option(prefix, LOCAL_NAMESPACE)}"
+        options = _prefix_option(prefix, LOCAL_NAMESPACE) + (f" --version {version}" if version else "")
+        command = f"sb3-adr datasets make {env_id} --from BEHAVIOR_DIR{options}"
         how = (
             f"make it with `{command}` (BEHAVIOR_DIR: an SB3 SAC run made with `sb3-adr behavior train {env_id} "
             "--steps N --out BEHAVIOR_DIR`)"
         )
     else:
         how = _no_behavior_run_for(env_id, refused)
-    return dict.fromkeys(dataset_ids(env_id, prefix).values(), how)
+    return dict.fromkeys(dataset_ids(env_id, prefix, version=version).values(), how)
 
 
 def _no_behavior_run_for(env_id: str, refused: str) -> str:
