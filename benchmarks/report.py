@@ -739,12 +739,19 @@ def _group_section(
         ]
     lines += ["### Per task", ""]
     for task, algorithms in tasks.items():
-        record = next(iter(algorithms.values()))[0]
+        runs = [r for records in algorithms.values() for r in records]
+        record = next((r for r in runs if r.get("dataset_fingerprint")), runs[0])
+        fingerprints = (
+            f" (fingerprints `{record['dataset_fingerprint']}`, `{record.get('demonstrations_fingerprint')}`)"
+            if record.get("dataset_fingerprint")
+            else ""
+        )
         lines += [
             f"#### {task}",
             "",
-            f"D^ = `{record['dataset']}`, D* = the {record['n_demos']} best episodes of `{record['demonstrations']}`; "
-            f"reference scores (random, expert) = ({record['reference'][0]:.1f}, {record['reference'][1]:.1f}).",
+            f"D^ = `{record['dataset']}`, D* = the {record['n_demos']} best episodes of `{record['demonstrations']}`"
+            f"{fingerprints}; reference scores (random, expert) = ({record['reference'][0]:.1f}, "
+            f"{record['reference'][1]:.1f}).",
             "",
             *task_table(config, source, task, algorithms),
             "",

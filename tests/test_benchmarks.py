@@ -445,6 +445,11 @@ def test_report_writes_results_with_the_paper_beside_ours_and_figures(first_run,
     assert "IQM [95% CI]" in text and "P(adr_upper_bound > bc_all (= adr_no_dwr))" in text
     assert "does **not** beat" in text or "on 1 of 1 tasks" in text
     assert "python benchmarks/run_all.py --profile smoke" in text and "CPUs" in text
+    fingerprint = _records(first_run)[0]["dataset_fingerprint"]
+    assert (
+        "D^ = `tiny/hopper/medium-v0`, D* = the 2 best episodes of `tiny/hopper/expert-v0` "
+        f"(fingerprints `{fingerprint}`" in text
+    )
     for name in ("curves", "aggregate", "actions_tsne"):
         assert (docs / "img" / f"{name}_smoke__tiny.png").stat().st_size > 1000
 
