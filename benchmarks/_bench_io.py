@@ -166,6 +166,32 @@ def code_version() -> tuple[str, tuple[str, ...] | None]:
     return git_commit(), None if changed is None else tuple(changed)
 
 
+RECORDED_LIBRARIES = ("torch", "numpy", "stable_baselines3", "gymnasium", "mujoco", "minari")
+
+
+def library_versions() -> dict[str, str | None]:
+    """Versions of the libraries behind a run's numbers (``None``: not installed)."""
+    from importlib import metadata
+
+    versions: dict[str, str | None] = {}
+    for name in RECORDED_LIBRARIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo``): training numbers can differ between CPUs in the last bits, which
+    seeds then amplify (docs/reliability.md), so a record says where it was made."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), None)
+    except OSError:
+        return None
+
+
 def machine() -> dict[str, Any]:
     """Where the numbers were measured."""
     try:
@@ -179,4 +205,5 @@ def machine() -> dict[str, Any]:
         "nproc": usable,
         "python": platform.python_version(),
         "hostname": platform.node(),
+        "cpu_model": cpu_model(),
     }

@@ -19,7 +19,15 @@ from typing import Any
 
 import numpy as np
 from _bench_config import DensityJob, RunGroup, RunJob, Task
-from _bench_io import atomic_write, atomic_write_text, code_version, latest_checkpoint, write_checkpoint
+from _bench_io import (
+    atomic_write,
+    atomic_write_text,
+    code_version,
+    latest_checkpoint,
+    library_versions,
+    machine,
+    write_checkpoint,
+)
 
 LOADED_CODE = code_version()  # (commit, uncommitted code files) of the code this process runs: see code_version
 ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2 analogue
@@ -547,6 +555,8 @@ def _record(
         "git_dirty": None if changed_code is None else bool(changed_code),
         "git_changed_code": None if changed_code is None else list(changed_code),
         "sb3_adr_version": sb3_adr.__version__,
+        "versions": library_versions(),
+        "machine": {key: value for key, value in machine().items() if key != "hostname"},
         "command": job.command,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "pid": os.getpid(),

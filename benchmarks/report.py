@@ -958,6 +958,24 @@ def commit_summary(records: Records) -> str:
     return summary
 
 
+def machine_summary(records: Records) -> str:
+    """Which CPUs and library versions the runs were made with (records carry them since 2026-12-16)."""
+    cpus: dict[str, int] = defaultdict(int)
+    versions: dict[str, int] = defaultdict(int)
+    for record in records:
+        if "machine" in record:
+            cpus[f"{record['machine'].get('cpu_model')}, {record['machine'].get('cpus')} CPUs"] += 1
+        if "versions" in record:
+            versions[", ".join(f"{name} {v}" for name, v in record["versions"].items() if v)] += 1
+    unknown = sum("machine" not in record for record in records)
+    if not cpus:
+        return "The runs do not record their machine."
+    parts = [f"{cpu} ({n})" for cpu, n in sorted(cpus.items())]
+    text = f"Machines of the runs (runs each): {'; '.join(parts)}"
+    text += f"; not recorded ({unknown})." if unknown else "."
+    return text + " Libraries: " + "; ".join(f"{v} ({n})" for v, n in sorted(versions.items())) + "."
+
+
 def results_markdown(
     records: Records, config: Config, results_path: Path, out: Path, options, left_out: Records = ()
 ) -> str:
@@ -972,8 +990,9 @@ def results_markdown(
         f"Generated {time.strftime('%Y-%m-%d %H:%M %Z')} by `{options.command}` from `{results_path}` "
         f"({len(records)} runs).",
         "",
-        f"Machine: {info['platform']}, {info['processor']}, {info['cpus']} CPUs ({info['nproc']} usable, `nproc`), "
-        f"Python {info['python']}. Commits of the runs (runs each): {commit_summary(records)}.",
+        f"Machine (of this report): {info['platform']}, {info['processor']}, {info['cpus']} CPUs ({info['nproc']} "
+        f"usable, `nproc`), Python {info['python']}. {machine_summary(records)} Commits of the runs (runs each): "
+        f"{commit_summary(records)}.",
         "",
         "Commands that produced the runs:",
         "",

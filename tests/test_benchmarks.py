@@ -193,6 +193,7 @@ def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
         assert identity == ("hopper-medium", 0, "smoke", "tiny")
         assert record["wall_s"] > 0 and record["git_commit"] and record["resumed"] == 0
         assert [record["dataset_fingerprint"], record["demonstrations_fingerprint"]] == fingerprints
+        assert record["versions"]["torch"] and record["machine"]["cpus"] and "hostname" not in record["machine"]
         assert (first_run / record["actions_file"]).exists()
         assert (first_run / "logs" / record["key"] / "run.log").exists()
         assert not (first_run / "checkpoints" / record["key"]).exists()  # removed once the record is durable

@@ -270,3 +270,16 @@ def test_same_ids_with_other_fingerprints_are_other_data_but_a_missing_fingerpri
     assert report.same_data(a, unknown) and report.same_data(unknown, b) and not report.same_data(a, b)
     kept, left_out = report.split_by_data([a, b, unknown])
     assert [r["seed"] for r in kept] == [2, 4] and [r["seed"] for r in left_out] == [0]
+
+
+def test_the_machines_and_libraries_of_the_runs_are_listed_with_counts():
+    here = {"cpu_model": "Xeon", "cpus": 2}
+    records = [
+        _record("hopper-medium", "bc_all", 0, 1.0, machine=here, versions={"torch": "2.13.0", "mujoco": None}),
+        _record("hopper-medium", "bc_all", 2, 1.0, machine=here, versions={"torch": "2.13.0", "mujoco": None}),
+        _record("hopper-medium", "bc_all", 4, 1.0),
+    ]
+    assert report.machine_summary(records) == (
+        "Machines of the runs (runs each): Xeon, 2 CPUs (2); not recorded (1). Libraries: torch 2.13.0 (2)."
+    )
+    assert report.machine_summary(records[2:]) == "The runs do not record their machine."
