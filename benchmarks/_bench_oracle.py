@@ -76,10 +76,12 @@ def export_transitions(dataset, demonstrations, n_demos: int, path: Path) -> int
 
 
 def export_fingerprint(dataset, demonstrations, n_demos: int) -> str:
-    """What an export was made from (ids, sizes, n_demos, EXPORT_VERSION): a remade dataset changes it."""
+    """What an export was made from (ids, contents, n_demos, EXPORT_VERSION): a dataset remade under the same id
+    changes it, even with the same sizes (HalfCheetah's datasets always hold 1000 episodes of 1000 steps)."""
     from sb3_adr.data import dataset_name
+    from sb3_adr.datasets.info import dataset_fingerprint
 
-    sources = [[dataset_name(d), int(d.total_steps), int(d.total_episodes)] for d in (dataset, demonstrations)]
+    sources = [[dataset_name(d), dataset_fingerprint(d)] for d in (dataset, demonstrations)]
     return json.dumps({"export_version": EXPORT_VERSION, "sources": sources, "n_demos": n_demos})
 
 

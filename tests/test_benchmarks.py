@@ -574,6 +574,17 @@ def test_oracle_export_is_remade_when_its_dataset_changes_and_other_settings_are
     assert _export_is_current(tmp_path / "d.npz", dataset, demonstrations, 2)
     assert not _export_is_current(tmp_path / "d.npz", dataset, demonstrations, 1)
     assert not _export_is_current(tmp_path / "d.npz", demonstrations, demonstrations, 2)
+    # Remade under the same id with the same sizes (one action changed): the export is stale.
+    from sb3_adr.datasets import collect_episodes, write_dataset
+
+    episodes = collect_episodes("Hopper-v5", None, n_transitions=200, seed=3)
+    same = {"env_id": "Hopper-v5", "description": "test", "algorithm_name": "random"}
+    original = write_dataset("tiny/hopper/remade-v0", episodes, **same)
+    export_transitions(original, demonstrations, 2, tmp_path / "r.npz")
+    episodes[0].actions[0, 0] += 0.5
+    remade = write_dataset("tiny/hopper/remade-v0", episodes, force=True, **same)
+    assert remade.total_steps == original.total_steps
+    assert not _export_is_current(tmp_path / "r.npz", remade, demonstrations, 2)
     (job,) = _smoke_plan(bench, ["iql_oracle"], [0], tmp_path).runs
     _check_settings(tmp_path, job)
     other = _bench_config.RunJob(**{**job.__dict__, "settings_hash": "0" * 12})
