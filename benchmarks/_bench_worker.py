@@ -81,14 +81,22 @@ class _RunLog:
 
 
 # ------------------------------------------------------------------------------------------------ data and envs
-def _resolve(task: Task):
-    """D^, the demonstrations dataset and the evaluation env; downloads only for ``--source minari``."""
-    from sb3_adr.data import recover_env, resolve_dataset
-    from sb3_adr.envs import make_env, register_robotics_envs
+def _datasets(task: Task):
+    """D^ and the demonstrations dataset; downloads only for ``--source minari``."""
+    from sb3_adr.data import resolve_dataset
 
     download = task.source == "minari"
-    dataset = resolve_dataset(task.dataset, "dataset", download)
-    demonstrations = resolve_dataset(task.demonstrations, "demonstrations", download)
+    return resolve_dataset(task.dataset, "dataset", download), resolve_dataset(
+        task.demonstrations, "demonstrations", download
+    )
+
+
+def _resolve(task: Task):
+    """D^, the demonstrations dataset and the evaluation env; downloads only for ``--source minari``."""
+    from sb3_adr.data import recover_env
+    from sb3_adr.envs import make_env, register_robotics_envs
+
+    dataset, demonstrations = _datasets(task)
     if task.env_id.startswith(("Adroit", "FrankaKitchen")):
         register_robotics_envs()
     try:
@@ -152,7 +160,7 @@ def train_density(job: DensityJob) -> dict[str, Any]:
     """Train (or find already trained) the estimators of ``job`` and save them for ``density_from=``."""
     info_path = job.path.with_suffix(".json")
     info = json.loads(info_path.read_text()) if job.path.exists() and info_path.exists() else {}
-    if job.path.exists() and info.get("ids", _data_ids(job.task)) == _data_ids(job.task):
+    if job.path.exists() and _trained_on_this_data(job, info):
         return {"path": str(job.path), "wall_s": info.get("wall_s"), "reused": True}
     log = _RunLog(job.out_dir, f"density__{job.key}")
     try:
@@ -189,13 +197,24 @@ def _data_ids(task: Task) -> list:
     return [task.dataset, task.demonstrations, task.n_demos]
 
 
+def _trained_on_this_data(job: DensityJob, info: dict[str, Any]) -> bool:
+    """Whether saved estimators were trained on the task's data as it is now: same ids and same fingerprints (a
+    file that does not say, or a dataset remade under the same id, is not reused)."""
+    if info.get("ids") != _data_ids(job.task) or "dataset_fingerprint" not in info:
+        return False
+    now = _fingerprints(*_datasets(job.task))
+    return all(info.get(key) == value for key, value in now.items())
+
+
 def _set_aside(job: DensityJob, info: dict[str, Any], log: _RunLog) -> None:
-    """Move estimators trained on other data (the task's ids changed since) out of the way, kept, not deleted."""
+    """Move estimators trained on other data (or on data they do not name) out of the way, kept, not deleted."""
     stamp = time.strftime("%Y%m%dT%H%M%S")
-    for path in (job.path, job.path.with_suffix(".json"), _weights_path(job)):
+    folder = Path(job.out_dir) / "logs" / f"density__{job.key}"
+    for path in (job.path, job.path.with_suffix(".json"), _weights_path(job), *folder.glob("density.*")):
         if path.exists():
             path.rename(path.with_name(f"{path.name}.other-data-{stamp}"))
-    log.info("%s was trained on %s: set aside (.other-data-%s), training anew", job.path, info.get("ids"), stamp)
+    trained_on = [info.get("ids"), info.get("dataset_fingerprint"), info.get("demonstrations_fingerprint")]
+    log.info("%s was trained on %s: set aside (.other-data-%s), training anew", job.path, trained_on, stamp)
 
 
 def _weights_path(job: DensityJob) -> Path:
@@ -343,17 +362,42 @@ def train_run(job: RunJob, max_evaluations: int | None = None) -> dict[str, Any]
 
 
 def _start_or_resume(job: RunJob, dataset, demonstrations, env, log: _RunLog):
-    """The run's model and state: from its last checkpoint, or new; with a fresh SB3 logger for this segment."""
+    """The run's model and state: from its last checkpoint, or new; with a fresh SB3 logger for this segment.
+
+    The state records the fingerprints of the data (``state["data"]``): a checkpoint made on other data under the
+    same ids (a dataset remade since) is refused rather than trained on further.
+    """
+    data = _fingerprints(dataset, demonstrations)
     model, state = _load_checkpoint(job, env, log)
     if model is None:
+        _set_aside_earlier_outputs(job, log)
         model = _new_model(job, dataset, demonstrations, env, job.algorithm.objective, job.algorithm.policy_data)
         _load_weights(job, model, log)
         state = {"settings_hash": job.settings_hash, "evaluations": [], "wall_s": 0.0, "eval_wall_s": 0.0, "resumed": 0}
     else:
+        if state.get("data", data) != data:
+            raise RuntimeError(
+                f"{_checkpoint_dir(job)} was trained on other data ({state['data']}) than {job.task.dataset} / "
+                f"{job.task.demonstrations} hold now ({data}): a dataset was remade under the same id. Remake "
+                "the data it was trained on, or delete that folder to restart the run, or use another --out."
+            )
         state["resumed"] += 1
+    state["data"] = data
     # One SB3 logger per training segment (a resumed run starts a new pair of files; none is overwritten).
     model.set_logger(log.sb3_logger(f"progress_{model.num_timesteps:010d}"))
     return model, state
+
+
+def _set_aside_earlier_outputs(job: RunJob, log: _RunLog) -> None:
+    """A run starting afresh whose key ran before (its task now reads other datasets): keep the earlier run's
+    action sample and SB3 progress files, renamed ``.earlier-<time>``, rather than overwrite them."""
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    earlier = [Path(job.out_dir) / "actions" / f"{job.key}.npz"]
+    earlier += (Path(job.out_dir) / "logs" / job.key).glob("progress_0000000000.*")
+    for path in earlier:
+        if path.exists():
+            path.rename(path.with_name(f"{path.name}.earlier-{stamp}"))
+            log.info("kept %s of an earlier run as %s.earlier-%s", path.name, path.name, stamp)
 
 
 def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[str, Any] | None:
@@ -372,7 +416,7 @@ def _train_run(job: RunJob, log: _RunLog, max_evaluations: int | None) -> dict[s
         model.logger.close()
         env.close()
     sample = _action_sample(_predictor(model), demonstrations, job)
-    record = _record(job, state, reference, sample, _fingerprints(dataset, demonstrations))
+    record = _record(job, state, reference, sample, state["data"])
     log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
     return record
 
@@ -383,6 +427,8 @@ def _train_oracle_run(job: RunJob, log: _RunLog, max_evaluations: int | None) ->
 
     dataset, demonstrations, env = _resolve(job.task)
     env.close()  # the oracle environment makes its own from the spec (its gymnasium is another version)
+    data = _fingerprints(dataset, demonstrations)
+    _set_aside_earlier_outputs(job, log)  # (an unfinished oracle run has no action sample yet: only a finished one)
     reference = _reference(job.task, dataset)
     n_evaluations = job.profile.updates // job.profile.eval_every
     seeds = [_episode_seeds(job.seed, i, job.profile.eval_episodes) for i in range(n_evaluations)]
@@ -394,7 +440,6 @@ def _train_oracle_run(job: RunJob, log: _RunLog, max_evaluations: int | None) ->
     state, policy_actions = result
     state["settings_hash"] = job.settings_hash
     sample = _save_action_sample(expert_actions, policy_actions, job)
-    data = _fingerprints(dataset, demonstrations)
     record = {**_record(job, state, reference, sample, data), "engine": "d3rlpy", "d3rlpy_version": state.get("d3rlpy")}
     log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
     return record
@@ -466,10 +511,9 @@ def _train_group(group: RunGroup, logs: list[_RunLog]) -> list[dict[str, Any]]:
             model.logger.close()
         env.close()
     records = []
-    data = _fingerprints(dataset, demonstrations)
     for run, model, state, log in zip(runs, models, states, logs):
         sample = _action_sample(_predictor(model), demonstrations, run)
-        record = {**_record(run, state, reference, sample, data), "stacked_seeds": seeds}
+        record = {**_record(run, state, reference, sample, state["data"]), "stacked_seeds": seeds}
         log.info("finished: final %.2f, max %.2f", record["final_score"], record["max_score"])
         records.append(record)
     return records

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 # ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
 import argparse
+import datetime
 import hashlib
 import json
 import sys
@@ -60,8 +61,9 @@ def latest_records(records: Records) -> Records:
     return list({record_key(record): record for record in records}.values())
 
 
-def _data(record: dict) -> tuple[Any, Any]:
-    return record.get("dataset"), record.get("demonstrations")
+def _data(record: dict) -> tuple[Any, Any, Any]:
+    """The data a run learnt from: D^'s id, the demonstrations' id and how many of their episodes (D*)."""
+    return record.get("dataset"), record.get("demonstrations"), record.get("n_demos")
 
 
 def _fingerprints(record: dict) -> tuple[Any, Any]:
@@ -82,14 +84,25 @@ def split_by_data(records: Records) -> tuple[Records, Records]:
     def task_of(record: dict) -> tuple:
         return record["profile"], record.get("source"), record["task"]
 
+    def rank(record: dict) -> tuple:  # fingerprinted records first: one without them matches any fingerprint
+        return record.get("dataset_fingerprint") is not None, _finished_at(record)
+
     newest: dict[tuple, dict] = {}
     for record in records:
         current = newest.get(task_of(record))
-        if current is None or record.get("finished_at", "") >= current.get("finished_at", ""):
+        if current is None or rank(record) >= rank(current):
             newest[task_of(record)] = record
     kept = [record for record in records if same_data(record, newest[task_of(record)])]
     left_out = [record for record in records if not same_data(record, newest[task_of(record)])]
     return kept, left_out
+
+
+def _finished_at(record: dict) -> datetime.datetime:
+    """When a run finished (its ``finished_at``, any UTC offset); records without one count as oldest."""
+    try:
+        return datetime.datetime.strptime(record["finished_at"], "%Y-%m-%dT%H:%M:%S%z")
+    except (KeyError, TypeError, ValueError):
+        return datetime.datetime.min.replace(tzinfo=datetime.timezone.utc)
 
 
 def left_out_note(left_out: Records) -> list[str]:
@@ -98,12 +111,18 @@ def left_out_note(left_out: Records) -> list[str]:
         return []
     counts: dict[tuple, int] = defaultdict(int)
     for record in left_out:
-        counts[(record["task"], *_data(record))] += 1
-    parts = [f"{task}: {n} on `{dataset}` / `{demos}`" for (task, dataset, demos), n in sorted(counts.items())]
+        dataset, demonstrations, n_demos = (str(value) for value in _data(record))
+        fingerprint = record.get("dataset_fingerprint")
+        counts[(record["task"], dataset, demonstrations, n_demos, str(fingerprint) if fingerprint else "")] += 1
+    parts = [
+        f"{task}: {n} on `{dataset}` / `{demos}` (D* = {n_demos} episodes"
+        + (f", fingerprint `{fingerprint}`)" if fingerprint else ")")
+        for (task, dataset, demos, n_demos, fingerprint), n in sorted(counts.items())
+    ]
     return [
-        f"- **Left out**: {len(left_out)} runs on data their task no longer reads ({'; '.join(parts)}): the task "
-        "was run since on other datasets (remade, see docs/datasets.md), and a table row never mixes two datasets. "
-        "The records stay in runs.jsonl."
+        f"- **Left out**: {len(left_out)} runs on other data than their task's latest runs ({'; '.join(parts)}): "
+        "the task was run since on other datasets (new ids, or a dataset remade under the same id; see "
+        "docs/datasets.md), and a table row never mixes two datasets. The records stay in runs.jsonl."
     ]
 
 
@@ -770,9 +789,9 @@ def planned_runs(config: Config, profile: str, source: str) -> list[tuple[str, s
 
 
 def planned_data(config: Config, profile: str, source: str) -> dict[str, tuple[str, str]]:
-    """``{task: (dataset, demonstrations)}``: the ids each planned task reads now."""
+    """``{task: (dataset, demonstrations, n_demos)}``: the data each planned task reads now."""
     plan, _, _ = select_plan(config, profile, source=source)
-    return {run.task.name: (run.task.dataset, run.task.demonstrations) for run in plan.runs}
+    return {run.task.name: (run.task.dataset, run.task.demonstrations, run.task.n_demos) for run in plan.runs}
 
 
 def _progress(config: Config, profile: str, source: str, tasks: dict[str, dict[str, Records]]) -> list[str]:
@@ -973,7 +992,9 @@ def machine_summary(records: Records) -> str:
     parts = [f"{cpu} ({n})" for cpu, n in sorted(cpus.items())]
     text = f"Machines of the runs (runs each): {'; '.join(parts)}"
     text += f"; not recorded ({unknown})." if unknown else "."
-    return text + " Libraries: " + "; ".join(f"{v} ({n})" for v, n in sorted(versions.items())) + "."
+    if versions:
+        text += " Libraries: " + "; ".join(f"{v} ({n})" for v, n in sorted(versions.items())) + "."
+    return text
 
 
 def results_markdown(

@@ -144,7 +144,7 @@ def prepare_datasets(tasks: list[Task], progress: bool = True) -> tuple[list[Tas
     return ready, skipped
 
 
-def changed_data(tasks: list[Task], records: list[dict]) -> dict[str, str]:
+def changed_data(tasks: list[Task], records: list[dict], runs_path: Path | str = "runs.jsonl") -> dict[str, str]:
     """Tasks whose datasets now hold other data than when their recorded runs saw them (the records'
     ``dataset_fingerprint``), and why: running more of them would put results on two datasets under one name."""
     from sb3_adr.datasets.info import dataset_fingerprint
@@ -165,7 +165,8 @@ def changed_data(tasks: list[Task], records: list[dict]) -> dict[str, str]:
             was = ", ".join(" / ".join(str(f) for f in pair) for pair in sorted(seen - {now}, key=str))
             changed[task.name] = (
                 f"its datasets {task.dataset} / {task.demonstrations} hold other data (fingerprints "
-                f"{now[0]} / {now[1]}) than its recorded runs saw ({was}); more runs would mix the two. Remake "
+                f"{now[0]} / {now[1]}) than its runs recorded in {runs_path} saw ({was}); more runs would mix the "
+                "two. Remake "
                 "the data the runs saw, or give the new datasets a new version (`sb3-adr datasets make --version N`) "
                 "and name them in the task list, or use another --out"
             )
@@ -202,10 +203,10 @@ def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
 
 
 def _same_data(record: dict, task: Task) -> bool:
-    """Whether a record was made on the datasets the task names now, by id (a record without ids counts as the
-    same; contents: ``check_data``)."""
-    ids = (record.get("dataset"), record.get("demonstrations"))
-    return None in ids or ids == (task.dataset, task.demonstrations)
+    """Whether a record was made on the data the task names now: D^, the demonstrations and ``n_demos`` (a record
+    without them counts as the same; contents: ``changed_data``)."""
+    ids = (record.get("dataset"), record.get("demonstrations"), record.get("n_demos"))
+    return None in ids or ids == (task.dataset, task.demonstrations, task.n_demos)
 
 
 def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
@@ -322,7 +323,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.dry_run:  # only the data of runs still to do is looked for (and made or downloaded)
         tasks = list({run.task.name: run.task for run in plan.runs}.values())
         ready, missing = prepare_datasets(tasks, progress=not args.no_progress)
-        changed = changed_data(ready, read_records(runs_path))
+        changed = changed_data(ready, read_records(runs_path), runs_path)
         ready = [task for task in ready if task.name not in changed]
         plan, skipped = restrict_plan(plan, ready), {**skipped, **missing, **changed}
     plan, no_oracle = drop_unavailable_oracles(plan)

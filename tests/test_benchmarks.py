@@ -268,6 +268,44 @@ def test_estimators_of_other_data_are_set_aside_not_reused(bench, tmp_path):
     assert json.loads(job.path.with_suffix(".json").read_text())["ids"][0] == "tiny/hopper/expert-v0"
 
 
+def test_estimators_checkpoints_and_outputs_of_data_remade_under_the_same_id_are_not_reused(bench, tmp_path):
+    """A dataset remade under its id (same sizes, one action changed): the estimators are trained anew, a
+    checkpoint made on the old data is refused, and a rerun keeps the earlier run's action sample."""
+    import dataclasses
+
+    from sb3_adr.datasets import collect_episodes, write_dataset
+
+    episodes = collect_episodes("Hopper-v5", None, n_transitions=600, seed=11)
+    same = {"env_id": "Hopper-v5", "ref_min_score": HOPPER_REF[0], "ref_max_score": HOPPER_REF[1]}
+    same.update(description="test", algorithm_name="random")
+    write_dataset("tiny/hopper/remade-medium-v0", episodes, **same)
+    (run,) = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path).runs
+    task = dataclasses.replace(run.task, dataset="tiny/hopper/remade-medium-v0")
+    density = dataclasses.replace(run.density, task=task)
+    run = dataclasses.replace(run, task=task, density=density)
+    assert _bench_worker.train_density(density)["reused"] is False
+    assert _bench_worker.train_run(run, max_evaluations=1) is None  # killed after its first checkpoint
+
+    episodes[0].actions[0, 0] = -episodes[0].actions[0, 0]
+    write_dataset("tiny/hopper/remade-medium-v0", episodes, force=True, **same)
+    assert _bench_worker.train_density(density)["reused"] is False
+    assert len(list(density.path.parent.glob(f"{density.path.name}.other-data-*"))) == 1
+    with pytest.raises(RuntimeError, match="trained on other data"):
+        _bench_worker.train_run(run)
+    shutil.rmtree(tmp_path / "checkpoints" / run.key)
+    record = _bench_worker.train_run(run)
+    assert (
+        record["dataset_fingerprint"]
+        == json.loads(density.path.with_suffix(".json").read_text())["dataset_fingerprint"]
+    )
+    # Run again (its task named new data; run_all removed the finished run's checkpoint once recorded): the first
+    # run's action sample and progress files are kept.
+    shutil.rmtree(tmp_path / "checkpoints" / run.key)
+    assert _bench_worker.train_run(run)["final_score"] == record["final_score"]
+    assert len(list((tmp_path / "actions").glob(f"{run.key}.npz.earlier-*"))) == 1
+    assert list((tmp_path / "logs" / run.key).glob("progress_0000000000.csv.earlier-*"))
+
+
 def test_killed_run_resumes_from_its_checkpoint_with_identical_numbers(bench, first_run, tmp_path):
     plan = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path)
     _bench_worker.train_density(plan.density_jobs[0])

@@ -203,6 +203,9 @@ def test_datasets_make_whole_chain(tiny_run, capsys):
     assert main(["datasets", "info", "local/hopper/medium-replay-v0", "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["total_steps"] == kept and info["ref_min_score"] == pytest.approx(ref_min)
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    assert info["fingerprint"] == dataset_fingerprint("local/hopper/medium-replay-v0")
 
     # --version: datasets of another behaviour run get new ids; the v0 ones stay as they were.
     v0_description = minari.load_dataset("local/hopper/expert-v0").storage.metadata["description"]

@@ -200,10 +200,15 @@ def test_fingerprint_tells_data_apart_not_files(minari_root):
 
 
 def test_fingerprint_reads_dict_observations(minari_root):
+    import copy
+
     from sb3_adr.datasets.info import dataset_fingerprint
 
     episodes = collect_episodes("FrankaKitchen-v1", None, n_transitions=300, seed=0)
-    dataset = write_dataset(
-        "synthetic/kitchen/fp-v0", episodes, env_id="FrankaKitchen-v1", description="test", algorithm_name="random"
-    )
+    common = {"env_id": "FrankaKitchen-v1", "description": "test", "algorithm_name": "random"}
+    dataset = write_dataset("synthetic/kitchen/fp-v0", copy.deepcopy(episodes), **common)
     assert len(dataset_fingerprint(dataset)) == 16
+    episodes[0].observations["desired_goal"]["kettle"][3, 0] += 1e-3  # one value, deep in the nested Dict
+    assert dataset_fingerprint(write_dataset("synthetic/kitchen/fp2-v0", episodes, **common)) != (
+        dataset_fingerprint(dataset)
+    )

@@ -191,7 +191,7 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     assert len(planned) == 12 * 4 * 8  # Gym-MuJoCo x seeds {0, 2, 4, 6} x (7 imitation algorithms + IQL oracle)
     skipped = {("hopper-medium", "bc_demos", 6)} | {("ant-medium", a, s) for _, a, s in planned[:8] for s in (2, 4)}
     data = report.planned_data(CONFIG, "standard", "local")
-    ids = {task: {"dataset": d, "demonstrations": demos} for task, (d, demos) in data.items()}
+    ids = {task: {"dataset": d, "demonstrations": demos, "n_demos": n} for task, (d, demos, n) in data.items()}
     records = [_record(t, a, s, 1.0, **ids[t]) for t, a, s in planned if (t, a, s) not in skipped]
     lines = report._progress(CONFIG, "standard", "local", _tasks(records))
     assert (
@@ -241,9 +241,10 @@ def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
 def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data():
     """Seeds 0 and 2 on v0, then seed 0 again on v1 (same key: latest_records keeps it): seed 2's v0 run is left
     out of the tables and named in the note, not averaged with the v1 run."""
+    v0 = {"dataset": "local/walker2d/medium-expert-v0", "demonstrations": "local/walker2d/expert-v0"}
     v1 = {"dataset": "local/walker2d/medium-expert-v1", "demonstrations": "local/walker2d/expert-v1"}
     old = [
-        _record("walker2d-medium-expert", "bc_all", seed, 10.0, finished_at=f"2026-12-14T0{seed}:00:00+0000")
+        _record("walker2d-medium-expert", "bc_all", seed, 10.0, finished_at=f"2026-12-14T0{seed}:00:00+0000", **v0)
         for seed in (0, 2)
     ]
     new = _record("walker2d-medium-expert", "bc_all", 0, 50.0, finished_at="2026-12-16T10:00:00+0000", **v1)
@@ -253,10 +254,16 @@ def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data
         ("walker2d-medium-expert", 0, 50.0),
         ("hopper-medium", 0, 30.0),
     ]
-    assert [(r["seed"], r["dataset"]) for r in left_out] == [(2, "local/hopper/medium-v0")]
+    assert [(r["seed"], r["dataset"]) for r in left_out] == [(2, "local/walker2d/medium-expert-v0")]
     (note,) = report.left_out_note(left_out)
-    assert "1 runs on data their task no longer reads (walker2d-medium-expert: 1 on `local/hopper/medium-v0`" in note
+    assert (
+        "1 runs on other data than their task's latest runs (walker2d-medium-expert: 1 on "
+        "`local/walker2d/medium-expert-v0` / `local/walker2d/expert-v0` (D* = 5 episodes)" in note
+    )
     assert report.left_out_note([]) == []
+    # Records without ids (hand-written) are named too, not a crash.
+    bare = {k: v for k, v in old[1].items() if k not in ("dataset", "demonstrations")}
+    assert "on `None` / `None`" in report.left_out_note([bare, old[0]])[0]
 
 
 def test_same_ids_with_other_fingerprints_are_other_data_but_a_missing_fingerprint_is_not():
@@ -270,6 +277,15 @@ def test_same_ids_with_other_fingerprints_are_other_data_but_a_missing_fingerpri
     assert report.same_data(a, unknown) and report.same_data(unknown, b) and not report.same_data(a, b)
     kept, left_out = report.split_by_data([a, b, unknown])
     assert [r["seed"] for r in kept] == [2, 4] and [r["seed"] for r in left_out] == [0]
+    # The newest record without fingerprints would match both: the newest fingerprinted one decides.
+    later = {**unknown, "finished_at": "2026-12-16T10:00:00+0000"}
+    kept, left_out = report.split_by_data([a, b, later])
+    assert [r["seed"] for r in kept] == [2, 4] and [r["seed"] for r in left_out] == [0]
+    # Another D* (n_demos edited) is other data; finished_at is compared as a time, not as text.
+    assert not report.same_data(a, {**a, "n_demos": 1})
+    east = _record("hopper-medium", "bc_all", 0, 1.0, finished_at="2026-12-16T10:00:00+0100", dataset="x")
+    west = _record("hopper-medium", "bc_all", 2, 1.0, finished_at="2026-12-16T09:30:00+0000", dataset="y")
+    assert [r["dataset"] for r in report.split_by_data([east, west])[0]] == ["y"]
 
 
 def test_the_machines_and_libraries_of_the_runs_are_listed_with_counts():
@@ -283,3 +299,5 @@ def test_the_machines_and_libraries_of_the_runs_are_listed_with_counts():
         "Machines of the runs (runs each): Xeon, 2 CPUs (2); not recorded (1). Libraries: torch 2.13.0 (2)."
     )
     assert report.machine_summary(records[2:]) == "The runs do not record their machine."
+    no_versions = {k: v for k, v in records[0].items() if k != "versions"}
+    assert report.machine_summary([no_versions]) == "Machines of the runs (runs each): Xeon, 2 CPUs (1)."

@@ -72,8 +72,8 @@ def _local_only_makers(
     synthetic = [_id_pattern(f"<prefix>/{config['name']}", SYNTHETIC_KINDS) for config in SYNTHETIC_ENVS.values()]
     synthetic.append(_id_pattern(_target_reach_prefix("<prefix>"), _TARGET_REACH_KINDS))
     local = (
-        _id_pattern("<prefix>/<env>", DATASET_KINDS)[: -len("-v0")]
-        + "-vN, <env> the lower-case name of a Gymnasium env, N its --version (default 0)"
+        _id_pattern("<prefix>/<env>", DATASET_KINDS, version="N")
+        + ", <env> the lower-case name of a Gymnasium env, N its --version (default 0)"
     )
     return {
         EMBEDDED_NAMESPACE: ("sb3-adr datasets embedded", _id_pattern("<prefix>/hopper", EMBEDDED_KINDS), _embedded),
@@ -193,8 +193,8 @@ def _prefix_option(prefix: str, namespace: str) -> str:
     return "" if prefix == namespace else f" --prefix {prefix}"
 
 
-def _id_pattern(stem: str, kinds: Sequence[str]) -> str:
-    return f"{stem}/{{{','.join(kinds)}}}-v0"
+def _id_pattern(stem: str, kinds: Sequence[str], version: str = "0") -> str:
+    return f"{stem}/{{{','.join(kinds)}}}-v{version}"
 
 
 def _env_id_named(short_name: str) -> str | None:

@@ -69,6 +69,24 @@ def dataset_fingerprint(dataset: Any) -> str:
     """
     if isinstance(dataset, str):
         dataset = minari.load_dataset(dataset)
+    stamp = _files_stamp(Path(dataset.storage.data_path))
+    if stamp in _FINGERPRINTS:
+        return _FINGERPRINTS[stamp]
+    _FINGERPRINTS[stamp] = fingerprint = _content_hash(dataset)
+    return fingerprint
+
+
+# Hashing reads every episode (about 1.6 ms each): remembered per process, keyed by the data files' paths, sizes
+# and modification times, so a dataset rewritten in place is hashed again.
+_FINGERPRINTS: dict[tuple, str] = {}
+
+
+def _files_stamp(data_path: Path) -> tuple:
+    files = sorted(path for path in data_path.rglob("*") if path.is_file())
+    return tuple((str(path), path.stat().st_size, path.stat().st_mtime_ns) for path in files)
+
+
+def _content_hash(dataset: Any) -> str:
     metadata = dataset.storage.metadata
     digest = hashlib.sha256()
     digest.update(json.dumps([metadata.get("ref_min_score"), metadata.get("ref_max_score")]).encode())
