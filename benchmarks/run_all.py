@@ -203,10 +203,10 @@ def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
 
 
 def _same_data(record: dict, task: Task) -> bool:
-    """Whether a record was made on the data the task names now: D^, the demonstrations and ``n_demos`` (a record
-    without them counts as the same; contents: ``changed_data``)."""
-    ids = (record.get("dataset"), record.get("demonstrations"), record.get("n_demos"))
-    return None in ids or ids == (task.dataset, task.demonstrations, task.n_demos)
+    """Whether a record was made on the data the task names now: D^, the demonstrations and ``n_demos`` (a field
+    the record lacks counts as the same; contents: ``changed_data``)."""
+    now = {"dataset": task.dataset, "demonstrations": task.demonstrations, "n_demos": task.n_demos}
+    return all(record.get(field) in (None, value) for field, value in now.items())
 
 
 def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:

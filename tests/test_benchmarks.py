@@ -235,6 +235,7 @@ def test_a_record_on_other_datasets_is_run_again_other_settings_are_kept(bench, 
     todo, n_finished = run_all.drop_finished(plan, [older])
     assert n_finished == 0 and todo.runs == [run]
     assert "running it again" in capsys.readouterr().err
+    assert run_all.drop_finished(plan, [{**same, "n_demos": run.task.n_demos + 1}])[1] == 0  # another D*
     assert run_all.drop_finished(plan, [{"key": run.key, "settings_hash": run.settings_hash}])[1] == 1
 
 
