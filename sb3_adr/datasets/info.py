@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -69,11 +70,18 @@ def dataset_fingerprint(dataset: Any) -> str:
     """
     if isinstance(dataset, str):
         dataset = minari.load_dataset(dataset)
+    return _fingerprint_visiting(dataset)
+
+
+def _fingerprint_visiting(dataset: Any, visit: Callable[[Any], None] | None = None) -> str:
+    """``dataset_fingerprint``, calling ``visit`` on every episode on the way (one pass for ``dataset_info``)."""
     stamp = _files_stamp(Path(dataset.storage.data_path))
-    if stamp in _FINGERPRINTS:
-        return _FINGERPRINTS[stamp]
-    _FINGERPRINTS[stamp] = fingerprint = _content_hash(dataset)
-    return fingerprint
+    if stamp not in _FINGERPRINTS:
+        _FINGERPRINTS[stamp] = _content_hash(dataset, visit)
+    elif visit is not None:
+        for episode in dataset.iterate_episodes():
+            visit(episode)
+    return _FINGERPRINTS[stamp]
 
 
 # Hashing reads every episode (about 1.6 ms each): remembered per process, keyed by the data files' paths, sizes
@@ -86,11 +94,13 @@ def _files_stamp(data_path: Path) -> tuple:
     return tuple((str(path), path.stat().st_size, path.stat().st_mtime_ns) for path in files)
 
 
-def _content_hash(dataset: Any) -> str:
+def _content_hash(dataset: Any, visit: Callable[[Any], None] | None = None) -> str:
     metadata = dataset.storage.metadata
     digest = hashlib.sha256()
     digest.update(json.dumps([metadata.get("ref_min_score"), metadata.get("ref_max_score")]).encode())
     for episode in dataset.iterate_episodes():
+        if visit is not None:
+            visit(episode)
         for field in FINGERPRINT_FIELDS:
             digest.update(field.encode())
             _hash_array(digest, getattr(episode, field))
@@ -114,7 +124,9 @@ def dataset_info(dataset_id: str) -> dict[str, Any]:
             f"No local Minari dataset {dataset_id!r} under {datasets_root()}; see `sb3-adr datasets list`"
         ) from None
     metadata = dataset.storage.metadata
-    returns = np.asarray([float(np.sum(episode.rewards)) for episode in dataset.iterate_episodes()])
+    episode_returns: list[float] = []
+    fingerprint = _fingerprint_visiting(dataset, lambda episode: episode_returns.append(float(np.sum(episode.rewards))))
+    returns = np.asarray(episode_returns)
     spec = dataset.spec
     info: dict[str, Any] = {
         "id": dataset_id,
@@ -134,7 +146,7 @@ def dataset_info(dataset_id: str) -> dict[str, Any]:
         "action_space": str(dataset.action_space),
         "algorithm_name": metadata.get("algorithm_name"),
         "bytes": _folder_bytes(datasets_root() / dataset_id),
-        "fingerprint": dataset_fingerprint(dataset),
+        "fingerprint": fingerprint,
         "description": metadata.get("description"),
     }
     if returns.size and info["ref_min_score"] is not None and info["ref_max_score"] is not None:
