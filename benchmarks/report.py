@@ -751,9 +751,9 @@ def _group_section(
         lines += [
             "### Actions on the expert states (the paper's Figure 2 analogue)",
             "",
-            f"Not drawn: it needs the runs' actions files (`actions/*.npz` beside the runs.jsonl that run_all.py "
-            f"wrote, not committed), and none are in `{out_dir}/actions/`. Run the report on run_all.py's own "
-            "output folder to draw it.",
+            f"Not drawn: it needs the ADR runs' actions files (`actions/*.npz` beside the runs.jsonl that "
+            f"run_all.py wrote; not committed, so a fresh clone or another machine has none), and none of them is "
+            f"in `{out_dir}/actions/`. Run the report on run_all.py's own output folder to draw it.",
             "",
         ]
     lines += ["### Per task", ""]

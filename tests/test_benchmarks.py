@@ -500,7 +500,7 @@ def test_report_on_a_runs_jsonl_without_its_actions_files_says_why_the_figure_is
     args = ["--results", str(tmp_path / "runs.jsonl"), "--out", str(docs), "--reps", "50", "--tsne-points", "90"]
     assert report.main(args) == 0
     text = (docs / "results.md").read_text()
-    assert "Not drawn: it needs the runs' actions files" in text and "actions_tsne" not in text
+    assert "Not drawn: it needs the ADR runs' actions files" in text and "actions_tsne" not in text
     assert (docs / "img" / "curves_smoke__tiny.png").is_file()
 
 
