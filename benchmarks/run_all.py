@@ -166,9 +166,8 @@ def changed_data(tasks: list[Task], records: list[dict], runs_path: Path | str =
             changed[task.name] = (
                 f"its datasets {task.dataset} / {task.demonstrations} hold other data (fingerprints "
                 f"{now[0]} / {now[1]}) than its runs recorded in {runs_path} saw ({was}); more runs would mix the "
-                "two. Remake "
-                "the data the runs saw, or give the new datasets a new version (`sb3-adr datasets make --version N`) "
-                "and name them in the task list, or use another --out"
+                "two. Remake the data the runs saw, or give the new datasets a new version (`sb3-adr datasets make "
+                "--version N`) and name them in the task list, or use another --out"
             )
     return changed
 
@@ -225,8 +224,9 @@ def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
             todo.append(run)
         elif not _same_data(record, run.task):
             print(
-                f"note: {run.key} is finished on {record.get('dataset')} / {record.get('demonstrations')}; the task "
-                f"now reads {run.task.dataset} / {run.task.demonstrations}: running it again",
+                f"note: {run.key} is finished on {record.get('dataset')} / {record.get('demonstrations')} (n_demos "
+                f"{record.get('n_demos')}); the task now reads {run.task.dataset} / {run.task.demonstrations} "
+                f"(n_demos {run.task.n_demos}): running it again",
                 file=sys.stderr,
             )
             todo.append(run)
