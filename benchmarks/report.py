@@ -788,7 +788,7 @@ def planned_runs(config: Config, profile: str, source: str) -> list[tuple[str, s
     return [(run.task.name, run.algorithm.name, run.seed) for run in plan.runs]
 
 
-def planned_data(config: Config, profile: str, source: str) -> dict[str, tuple[str, str]]:
+def planned_data(config: Config, profile: str, source: str) -> dict[str, tuple[str, str, int]]:
     """``{task: (dataset, demonstrations, n_demos)}``: the data each planned task reads now."""
     plan, _, _ = select_plan(config, profile, source=source)
     return {run.task.name: (run.task.dataset, run.task.demonstrations, run.task.n_demos) for run in plan.runs}
