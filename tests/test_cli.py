@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -213,6 +214,37 @@ def test_datasets_make_whole_chain(tiny_run, capsys):
     assert "expert: local/hopper/expert-v1" in capsys.readouterr().out
     assert minari.load_dataset("local/hopper/expert-v1").storage.metadata["description"] != v0_description
     assert minari.load_dataset("local/hopper/expert-v0").storage.metadata["description"] == v0_description
+
+
+def test_exported_actors_remake_the_rolled_out_datasets_exactly(tiny_run, tmp_path):
+    """A folder with checkpoints.jsonl and the medium and expert actors only (no SAC zips, no replay) remakes the
+    random, medium, expert and medium-expert datasets of the full run, fingerprint for fingerprint."""
+    from sb3_adr.datasets.info import dataset_fingerprint
+    from sb3_adr.datasets.make import choose_checkpoints
+
+    bundle = tmp_path / "Hopper-v5"
+    bundle.mkdir()
+    shutil.copy(tiny_run / "checkpoints.jsonl", bundle)
+    for record in choose_checkpoints(read_checkpoints(tiny_run)):
+        steps = record["steps"]
+        assert (
+            main(
+                [
+                    "behavior",
+                    "export-actor",
+                    str(tiny_run / f"sac_{steps}.zip"),
+                    "--out",
+                    str(bundle / f"actor_{steps}.pt"),
+                ]
+            )
+            == 0
+        )
+    kinds = "random,medium,expert,medium-expert"
+    common = ["--size", "300", "--ref-episodes", "2", "--only", kinds, "--no-progress"]
+    assert main(["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--prefix", "full", *common]) == 0
+    assert main(["datasets", "make", "Hopper-v5", "--from", str(bundle), "--prefix", "bundle", *common]) == 0
+    for kind in kinds.split(","):
+        assert dataset_fingerprint(f"bundle/hopper/{kind}-v0") == dataset_fingerprint(f"full/hopper/{kind}-v0")
 
 
 def test_datasets_make_rejects_unknown_kinds(tiny_run):

@@ -134,8 +134,18 @@ def replay_to_episodes(replay: dict[str, np.ndarray], check_continuity: bool = T
     return episodes
 
 
+def exported_actor_path(run_dir: str | Path, record: dict[str, Any]) -> Path:
+    """Where a checkpoint's actor exported with ``sb3-adr behavior export-actor`` is looked for:
+    ``actor_<steps>.pt`` in the run folder."""
+    return Path(run_dir) / f"actor_{int(record['steps'])}.pt"
+
+
 def load_actor(run_dir: str | Path, record: dict[str, Any]) -> SquashedGaussianActor:
     """The actor of a checkpoint of a run, as a ``SquashedGaussianActor`` (fast numpy rollouts).
+
+    From the checkpoint's SAC zip, or, where the zip is gone, from its exported actor (``actor_<steps>.pt``, 0.3 MB
+    instead of 3): a folder with ``checkpoints.jsonl`` and the medium and expert actors remakes the random, medium,
+    expert and medium-expert datasets of a run exactly (medium-replay needs the replay rows).
 
     :param run_dir: run folder
     :param record: a record of ``checkpoints.jsonl``
@@ -143,6 +153,10 @@ def load_actor(run_dir: str | Path, record: dict[str, Any]) -> SquashedGaussianA
     """
     from stable_baselines3 import SAC
 
+    exported = exported_actor_path(run_dir, record)
+    zip_path = Path(run_dir) / record.get("path", f"sac_{int(record['steps'])}.zip")
+    if not zip_path.exists() and exported.exists():
+        return SquashedGaussianActor.from_file(exported)
     return SquashedGaussianActor.from_sb3(SAC.load(checkpoint_path(run_dir, record), device="cpu"))
 
 
