@@ -21,7 +21,6 @@ from __future__ import annotations
 # ruff: noqa: E402 (the benchmark helpers are imported after putting this folder on sys.path)
 import argparse
 import os
-import re
 import shlex
 import shutil
 import sys
@@ -135,8 +134,10 @@ def prepare_datasets(tasks: list[Task], progress: bool = True) -> tuple[list[Tas
             _make_datasets(task, progress)
             missing = _missing_ids(task)
         if missing:
-            version = re.search(r"-v(\d+)$", missing[0])
-            version_option = f" --version {int(version[1])}" if version and int(version[1]) else ""
+            from sb3_adr.datasets.make import id_version
+
+            version = id_version(missing[0])
+            version_option = f" --version {version}" if version else ""
             hint = (task.hint or "").format(env_id=task.env_id, dataset_id=missing[0], version_option=version_option)
             skipped[task.name] = f"missing dataset(s) {missing}" + (f": {hint}" if hint else "")
             continue

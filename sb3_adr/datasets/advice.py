@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
-import re
 import warnings
 from collections.abc import Callable, Sequence
 
@@ -42,8 +41,9 @@ def local_dataset_advice(dataset_id: str) -> str | None:
         return None
     prefix = "/".join([namespace, *rest[:-2]])
     name = rest[-2] if len(rest) > 1 else None
-    version = re.fullmatch(r".+-v(\d+)", rest[-1])
-    usage, made, ways_to_make = _local_only_makers(name, int(version[1]) if version else 0)[namespace]
+    from sb3_adr.datasets.make import id_version
+
+    usage, made, ways_to_make = _local_only_makers(name, id_version(dataset_id))[namespace]
     ways = ways_to_make(prefix)
     if dataset_id in ways:
         return f"{namespace}/ datasets are made locally, never downloaded: {ways[dataset_id]}."

@@ -50,6 +50,12 @@ def env_short_name(env_id: str) -> str:
     return match.group(1).lower()
 
 
+def id_version(dataset_id: str) -> int:
+    """The ``N`` of an id's ``-vN`` suffix (0 without one): the ``--version`` that ``datasets make`` takes for it."""
+    match = re.search(r"-v(\d+)$", dataset_id)
+    return int(match[1]) if match else 0
+
+
 def dataset_ids(
     env_id: str, prefix: str = "local", kinds: Sequence[str] = DATASET_KINDS, version: int = 0
 ) -> dict[str, str]:
