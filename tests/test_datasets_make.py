@@ -24,7 +24,8 @@ def test_env_short_name(env_id, name):
 
 def test_dataset_ids_carry_the_version():
     assert dataset_ids("Ant-v5", version=1)["medium-expert"] == "local/ant/medium-expert-v1"
-    for bad in (-1, 1.5, True):
+    assert dataset_ids("Ant-v5", version=np.int64(2))["medium"] == "local/ant/medium-v2"
+    for bad in (-1, 1.5, True, np.bool_(True), np.float32(1.0), "1"):
         with pytest.raises(ValueError, match="version"):
             dataset_ids("Ant-v5", version=bad)
 

@@ -70,8 +70,9 @@ def dataset_ids(
     :param version: dataset version (the ``-vN`` suffix)
     :return: ``{kind: dataset_id}``
     """
-    if isinstance(version, bool) or not isinstance(version, int) or version < 0:
+    if isinstance(version, (bool, np.bool_)) or not isinstance(version, (int, np.integer)) or version < 0:
         raise ValueError(f"version must be an integer >= 0 (the -vN of the dataset ids), got {version!r}")
+    version = int(version)  # a numpy integer (e.g. from a config array) writes as a plain number
     ids = {kind: f"{prefix.strip('/')}/{env_short_name(env_id)}/{kind}-v{version}" for kind in kinds}
     for dataset_id in ids.values():
         validate_dataset_id(dataset_id)
