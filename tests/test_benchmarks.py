@@ -160,7 +160,9 @@ def test_dry_run_of_the_paper_profile_marks_tasks_missing_from_the_official_remo
 def test_missing_local_dataset_is_skipped_with_how_to_make_it(bench, tmp_path, capsys):
     args = ["--profile", "smoke", "--source", "local", "--tasks", "walker2d-medium", "--out", str(tmp_path)]
     assert run_all.main([*args, "--no-progress"]) == 0
-    assert "`sb3-adr datasets make Walker2d-v5 --from runs/behavior/Walker2d-v5 --version 1`" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "`sb3-adr datasets make Walker2d-v5 --from BEHAVIOR_DIR --version 1`" in out
+    assert "`sb3-adr behavior train Walker2d-v5 --out BEHAVIOR_DIR`" in out and "benchmarks/behavior/" in out
 
 
 def test_a_source_the_profiles_tasks_lack_says_to_pass_tasks(capsys):

@@ -63,7 +63,7 @@ iql_oracle:
     cosine_actor_lr: true                    # actor learning rate cosine-annealed over the profile's updates
 cql_oracle:
   # Not in the standard profile: about 0.4 s per update on this project's 2-core machine in a short timing
-  # during development (IQL: 0.06 s, the median of its standard runs), i.e. over 2 hours per run at the standard
+  # during development (IQL: 0.03 s, the median of its standard runs), i.e. over 2 hours per run at the standard
   # budget. Select it with --algorithms cql_oracle where a GPU is at hand.
   label: CQL (oracle, true rewards; d3rlpy)
   role: oracle

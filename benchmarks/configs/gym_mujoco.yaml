@@ -10,7 +10,7 @@ defaults:
   n_demos: 5
   paper_objective: upper_bound
 hints:
-  local: "make it with `sb3-adr datasets make {env_id} --from runs/behavior/{env_id}{version_option}` (see `sb3-adr behavior train`)"
+  local: "make it with `sb3-adr datasets make {env_id} --from BEHAVIOR_DIR{version_option}`, BEHAVIOR_DIR a run of `sb3-adr behavior train {env_id} --out BEHAVIOR_DIR` or a folder of its exported actors (benchmarks/behavior/; docs/datasets.md)"
   minari: "download it with `minari download {dataset_id}` (needs network and minari[hf])"
 # walker2d and ant read -v1: their -v0 datasets (and the behaviour runs they came from) were lost with the machine
 # that made them on 2026-12-16; the -v1 ones are made from new behaviour runs (docs/datasets.md). Records on -v0
