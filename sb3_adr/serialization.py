@@ -16,7 +16,8 @@ import io
 import json
 import os
 import pickle
-import tempfile
+import stat
+import uuid
 import warnings
 import zipfile
 from collections.abc import Callable
@@ -96,14 +97,21 @@ class ModelFileError(ValueError):
 
 
 def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Write ``path`` through a temporary sibling file renamed into place: never a half-written target."""
+    """Write ``path`` through a temporary sibling file renamed into place: never a half-written target.
+
+    The temporary file is created with ``open(..., "xb")``, not ``tempfile.mkstemp``, so that the result gets the
+    permissions of any file the user writes (the umask's; an overwritten file keeps its own), as SB3's own ``save``
+    gives, not mkstemp's owner-only 0600: a model saved on a shared cluster stays readable by the group.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp_name = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
-        with os.fdopen(fd, "wb") as file:
+        with open(tmp_name, "xb") as file:
             write(file)  # some writers (SB3's savers) close the file themselves
         with open(tmp_name, "rb") as file:
             os.fsync(file.fileno())
+        if path.exists():  # overwriting keeps the file's permissions, as writing into it would
+            os.chmod(tmp_name, stat.S_IMODE(path.stat().st_mode))
         os.replace(tmp_name, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

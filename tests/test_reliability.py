@@ -3,7 +3,9 @@
 import base64
 import io
 import json
+import os
 import pickle
+import stat
 import zipfile
 
 import gymnasium as gym
@@ -182,6 +184,20 @@ def test_save_is_atomic_and_never_breaks_an_existing_file(small_model, saved, mo
     assert [p.name for p in saved.parent.iterdir()] == [saved.name], "no temporary file left behind"
     monkeypatch.undo()
     assert ADR.load(saved).num_timesteps == small_model.num_timesteps
+
+
+def test_saved_files_get_the_umask_permissions_and_keep_an_overwritten_files(small_model, tmp_path):
+    """Atomic saves must not leave owner-only (0600) files, as ``tempfile.mkstemp`` would: SB3's ``save`` gives
+    the umask's permissions, and a model saved on a shared machine must stay readable by the group."""
+    plain = tmp_path / "plain.bin"
+    plain.write_bytes(b"")  # what any file written by the user gets
+    small_model.save(tmp_path / "model.zip")
+    small_model.save_density(tmp_path / "density.pt")
+    for path in (tmp_path / "model.zip", tmp_path / "density.pt"):
+        assert stat.S_IMODE(path.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode), path.name
+    os.chmod(tmp_path / "model.zip", 0o640)
+    small_model.save(tmp_path / "model.zip")
+    assert stat.S_IMODE((tmp_path / "model.zip").stat().st_mode) == 0o640
 
 
 def test_density_file_errors(small_model, hopper_ids, tmp_path):
