@@ -598,7 +598,7 @@ def plot_action_tsne(
         ax.set_title(f"{task}: actions on expert states (t-SNE)", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
-    axes.flat[0].legend(fontsize=7, markerscale=3)
+        ax.legend(fontsize=7, markerscale=3)  # on every panel: panels can hold different groups (BC on D or not)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -172,6 +172,25 @@ def test_sections_of_two_budgets_write_figures_of_their_own(tmp_path):
     assert all((tmp_path / "docs" / "img" / name).exists() for name in figures[0] | figures[1])
 
 
+def test_every_t_sne_panel_names_its_own_groups(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    rng = np.random.default_rng(0)
+    groups = {
+        "t1": {"expert (D*)": rng.normal(size=(20, 3)), "adr_upper_bound": rng.normal(size=(20, 3))},
+        "t2": {name: rng.normal(size=(20, 3)) for name in ("expert (D*)", "adr_upper_bound", "bc_all")},
+    }
+    monkeypatch.setattr(report, "_tsne_groups", lambda config, out, algorithms, n: groups[algorithms])
+    legends = []
+    monkeypatch.setattr(
+        matplotlib.figure.Figure,
+        "savefig",
+        lambda fig, *a, **k: legends.extend([[t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes]),
+    )
+    assert report.plot_action_tsne(CONFIG, tmp_path, {"t1": "t1", "t2": "t2"}, tmp_path / "tsne.png", 40)
+    assert legends == [list(groups["t1"]), list(groups["t2"])]
+
+
 def test_records_without_a_key_are_told_apart_by_seed_and_oracles_by_name():
     records = [{k: v for k, v in _record("t1", "bc_all", s, 1.0).items() if k != "key"} for s in (0, 2)]
     assert len(report.latest_records(records)) == 2
