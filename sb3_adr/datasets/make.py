@@ -160,11 +160,14 @@ def load_actor(run_dir: str | Path, record: dict[str, Any]) -> SquashedGaussianA
     """
     from stable_baselines3 import SAC
 
-    exported = exported_actor_path(run_dir, record)
-    zip_path = Path(run_dir) / record.get("path", f"sac_{int(record['steps'])}.zip")
-    if not zip_path.exists() and exported.exists():
-        return SquashedGaussianActor.from_file(exported)
-    return SquashedGaussianActor.from_sb3(SAC.load(checkpoint_path(run_dir, record), device="cpu"))
+    try:
+        zip_path = checkpoint_path(run_dir, record)
+    except FileNotFoundError:
+        exported = exported_actor_path(run_dir, record)
+        if exported.exists():
+            return SquashedGaussianActor.from_file(exported)
+        raise
+    return SquashedGaussianActor.from_sb3(SAC.load(zip_path, device="cpu"))
 
 
 def _checkpoint_summary(records: Sequence[dict[str, Any]]) -> str:
