@@ -22,6 +22,19 @@ th.set_num_threads(1)
 HOPPER_REF = (-20.0, 3234.0)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def sb3_log_dir(tmp_path_factory):
+    """One folder for the SB3 loggers of the whole session.
+
+    ``learn`` without a custom logger calls SB3's ``configure``, which makes a new ``SB3-<timestamp>`` folder in
+    the system temp dir each time (thousands per test run) unless ``SB3_LOGDIR`` names one.
+    """
+    patch = pytest.MonkeyPatch()
+    patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+    yield
+    patch.undo()
+
+
 @pytest.fixture(scope="session")
 def minari_root(tmp_path_factory):
     """A session-wide temporary MINARI_DATASETS_PATH (restored afterwards)."""
