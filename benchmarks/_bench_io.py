@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import shutil
+import stat
 import subprocess
 import uuid
 import warnings
@@ -68,13 +69,20 @@ def read_records(path: str | Path) -> list[dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------------------ atomic files
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temporary path beside ``path``, fsync it, then rename it into place."""
+    """Call ``write(tmp)`` on a temporary path beside ``path``, fsync it, then rename it into place.
+
+    The benchmarks' twin of ``sb3_adr.serialization.atomic_write`` (this module stays standard-library only: the
+    oracle's own environment imports it): the file gets the umask's permissions, and an overwritten file keeps
+    its own, as writing into it would.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         write(tmp)
         _fsync_path(tmp)
+        if path.exists():
+            os.chmod(tmp, stat.S_IMODE(path.stat().st_mode))
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

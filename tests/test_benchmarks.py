@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import stat
 import sys
 from pathlib import Path
 
@@ -742,3 +743,14 @@ def test_iql_oracle_trains_resumes_exactly_and_records_like_every_algorithm(benc
     assert "| iql_oracle |" in text.split("### Aggregates")[0] and "**true rewards**" in text
     assert "`iql_oracle` (oracle: true rewards)" in text
     assert "| iql_oracle |" not in text.split("### Aggregates")[1].split("### Learning curves")[0]
+
+
+def test_benchmark_files_overwritten_in_place_keep_their_permissions(tmp_path):
+    """results.md / summary.md are rewritten by every report: a mode the user gave them must survive."""
+    path = tmp_path / "results.md"
+    _bench_io.atomic_write_text(path, "first")
+    os.chmod(path, 0o640)
+    _bench_io.atomic_write_text(path, "second")
+    assert path.read_text() == "second"
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640
+    assert [p.name for p in tmp_path.iterdir()] == ["results.md"]  # no temporary file left beside it
