@@ -9,6 +9,8 @@ Models are saved without pickle (see ``sb3_adr.serialization``).
 
 from __future__ import annotations
 
+import json
+import numbers
 import time
 import warnings
 from pathlib import Path
@@ -70,11 +72,27 @@ class _UpdateProgressBar(ProgressBarCallback):
         return True
 
 
-def _check_positive(name: str, value: Any, integer: bool = True) -> None:
-    kind = int if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kind) or not value > 0:
+def _check_positive(name: str, value: Any, integer: bool = True) -> int | float:
+    """``value`` as a plain positive ``int`` (or ``float``); numpy scalars are accepted (a saved model is JSON)."""
+    kind = numbers.Integral if integer else numbers.Real
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, kind) or not value > 0:
         what = "a positive integer" if integer else "a positive number"
         raise ValueError(f"`{name}` must be {what}, got {value!r}.")
+    return int(value) if integer else float(value)
+
+
+def _plain(value: Any) -> Any:
+    """Numpy scalars and paths inside (nested) kwargs as the plain Python values JSON can hold: the model file is
+    JSON, and a value that cannot be written would only fail at the first ``save``, after training."""
+    if isinstance(value, dict):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(item) for item in value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 class ADR(BaseAlgorithm):
@@ -156,7 +174,7 @@ class ADR(BaseAlgorithm):
         density_precision: str = "float32",
         download: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
-        tensorboard_log: str | None = None,
+        tensorboard_log: str | Path | None = None,
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
@@ -173,21 +191,18 @@ class ADR(BaseAlgorithm):
             raise ValueError(f"Unknown ade_update={ade_update!r}: choose 'separate' (public code) or 'joint' (Eq. 7).")
         if policy_data not in ("all", "demonstrations"):
             raise ValueError(f"Unknown policy_data={policy_data!r}: choose 'all' (D^ u D*) or 'demonstrations'.")
-        for name, value in [
-            ("batch_size", batch_size),
-            ("density_steps", density_steps),
-            ("density_batch_size", density_batch_size),
-            ("n_importance_samples", n_importance_samples),
-            ("n_demos", n_demos),
-            ("density_log_interval", density_log_interval),
-        ]:
-            _check_positive(name, value)
-        _check_positive("density_learning_rate", density_learning_rate, integer=False)
-        _check_positive("weight_temperature", weight_temperature, integer=False)
-        _check_positive("max_weight", max_weight, integer=False)
+        batch_size = _check_positive("batch_size", batch_size)
+        density_steps = _check_positive("density_steps", density_steps)
+        density_batch_size = _check_positive("density_batch_size", density_batch_size)
+        n_importance_samples = _check_positive("n_importance_samples", n_importance_samples)
+        n_demos = _check_positive("n_demos", n_demos)
+        density_log_interval = _check_positive("density_log_interval", density_log_interval)
+        density_learning_rate = _check_positive("density_learning_rate", density_learning_rate, integer=False)
+        weight_temperature = _check_positive("weight_temperature", weight_temperature, integer=False)
+        max_weight = _check_positive("max_weight", max_weight, integer=False)
         if not callable(learning_rate):
-            _check_positive("learning_rate", learning_rate, integer=False)
-        if not (isinstance(ade_weight, (int, float)) and ade_weight >= 0):
+            learning_rate = _check_positive("learning_rate", learning_rate, integer=False)
+        if isinstance(ade_weight, (bool, np.bool_)) or not (isinstance(ade_weight, numbers.Real) and ade_weight >= 0):
             raise ValueError(f"`ade_weight` must be a number >= 0, got {ade_weight!r}.")
 
         self.dataset = dataset
@@ -199,7 +214,7 @@ class ADR(BaseAlgorithm):
         self.density_steps = density_steps
         self.density_learning_rate = density_learning_rate
         self.density_batch_size = density_batch_size
-        self.density_kwargs = dict(density_kwargs or {})
+        self.density_kwargs = _plain(dict(density_kwargs or {}))
         self.ade_weight = float(ade_weight)
         self.ade_update = ade_update
         self.n_importance_samples = n_importance_samples
@@ -226,8 +241,8 @@ class ADR(BaseAlgorithm):
             policy=policy,
             env=env,
             learning_rate=learning_rate,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
+            policy_kwargs=_plain(policy_kwargs),
+            tensorboard_log=None if tensorboard_log is None else str(tensorboard_log),
             verbose=verbose,
             device=device,
             support_multi_env=True,
@@ -237,8 +252,20 @@ class ADR(BaseAlgorithm):
         if env is None and self._data is not None:
             self.observation_space = flat_observation_space(self.dataset_observation_space)
             self.action_space = self._dataset_action_space
+        self._warn_if_not_saveable()
         if _init_setup_model:
             self._setup_model()
+
+    def _warn_if_not_saveable(self) -> None:
+        """Say now, not at the first ``save`` or checkpoint hours into training, when the kwargs cannot be saved
+        (the model file is JSON: e.g. an ``activation_fn`` outside ``sb3_adr.policies.ACTIVATIONS``)."""
+        try:
+            serialization.encode_policy_kwargs(self.policy_kwargs)
+            json.dumps(self.density_kwargs)
+        except (TypeError, ValueError) as error:
+            warnings.warn(
+                f"This model will train but cannot be saved (ADR.save, CheckpointCallback): {error}", stacklevel=3
+            )
 
     # ------------------------------------------------------------------ data
     def _resolve_data(self, env: gym.Env | VecEnv | None) -> gym.Env | VecEnv | None:

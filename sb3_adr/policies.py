@@ -83,7 +83,8 @@ class ADRPolicy(BasePolicy):
         self.register_buffer("obs_mean", th.zeros(obs_dim))
         self.register_buffer("obs_std", th.ones(obs_dim))
         optimizer_kwargs = dict(self.optimizer_kwargs)
-        if self.optimizer_class is th.optim.Adam:
+        other_modes = ("foreach", "differentiable")  # torch refuses fused=True with either
+        if self.optimizer_class is th.optim.Adam and not any(optimizer_kwargs.get(mode) for mode in other_modes):
             optimizer_kwargs.setdefault("fused", True)  # one kernel per step instead of ~10 per tensor: same update
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **optimizer_kwargs)
 

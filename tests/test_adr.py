@@ -122,6 +122,40 @@ def test_saved_data_is_plain_json(small_model, tmp_path):
     assert {"policy.pth", "policy.optimizer.pth", "expert_density.pth", "suboptimal_density.pth"} <= names
 
 
+def test_numpy_scalars_and_paths_the_constructor_accepts_are_saved_as_plain_json(hopper_ids, tmp_path):
+    """Values from a numpy sweep or a pathlib config must not pass the constructor and then fail at the first
+    save (or checkpoint), after training."""
+    model = make(
+        hopper_ids,
+        batch_size=np.int64(16),
+        learning_rate=np.float32(1e-3),
+        ade_weight=np.float32(0.5),
+        density_kwargs={"hidden_dim": np.int64(16)},
+        policy_kwargs={"net_arch": [np.int64(32), np.int64(32)]},
+        tensorboard_log=tmp_path / "tb",
+    )
+    model.learn(2)
+    model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip")
+    assert type(loaded.batch_size) is int and loaded.batch_size == 16
+    assert loaded.learning_rate == pytest.approx(1e-3) and loaded.ade_weight == 0.5
+    assert loaded.density_kwargs == {"hidden_dim": 16} and loaded.policy_kwargs["net_arch"] == [32, 32]
+    assert loaded.tensorboard_log == str(tmp_path / "tb")
+
+
+def test_kwargs_that_cannot_be_saved_are_reported_at_construction(hopper_ids):
+    with pytest.warns(UserWarning, match=r"will train but cannot be saved.*activation_fn"):
+        make(hopper_ids, policy_kwargs={"activation_fn": th.nn.Softsign})
+
+
+@pytest.mark.parametrize("mode", ["foreach", "differentiable"])
+def test_adam_is_fused_by_default_but_not_against_another_mode_the_user_asked_for(hopper_ids, mode):
+    default = make(hopper_ids).policy.optimizer.defaults
+    assert default["fused"] is True
+    chosen = make(hopper_ids, policy_kwargs={"optimizer_kwargs": {mode: True}}).policy.optimizer.defaults
+    assert chosen[mode] is True and not chosen["fused"]
+
+
 def test_get_and_set_parameters(small_model, hopper_ids, tmp_path):
     other = make(hopper_ids, seed=1, _init_setup_model=True)
     obs = np.zeros((2, 11))
