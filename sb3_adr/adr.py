@@ -26,7 +26,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.utils import check_for_correct_spaces
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_adr import serialization
 from sb3_adr.data import (
@@ -35,6 +36,7 @@ from sb3_adr.data import (
     check_action_space,
     check_same_spaces,
     dataset_name,
+    is_flattened_view,
     flat_observation_space,
     flatten_batch,
     load_transitions,
@@ -79,6 +81,18 @@ def _check_positive(name: str, value: Any, integer: bool = True) -> int | float:
         what = "a positive integer" if integer else "a positive number"
         raise ValueError(f"`{name}` must be {what}, got {value!r}.")
     return int(value) if integer else float(value)
+
+
+def _refuse_observation_normalisation(env: gym.Env | VecEnv) -> None:
+    """ADR learns from the datasets' raw observations and normalises them itself (``normalize_observations``):
+    behind ``VecNormalize(norm_obs=True)`` the policy would see observations normalised twice."""
+    vec_normalize = unwrap_vec_normalize(env) if isinstance(env, VecEnv) else None
+    if vec_normalize is not None and vec_normalize.norm_obs:
+        raise ValueError(
+            "The env is wrapped in VecNormalize(norm_obs=True), but ADR learns from the datasets' raw observations "
+            "and normalises them itself (normalize_observations=True): the policy would see observations "
+            "normalised twice. Pass the env without VecNormalize, or with VecNormalize(..., norm_obs=False)."
+        )
 
 
 def _plain(value: Any) -> Any:
@@ -298,6 +312,8 @@ class ADR(BaseAlgorithm):
         env_obs_space, env_act_space = env.observation_space, env.action_space
         if isinstance(env, VecEnv) and hasattr(self, "dataset_observation_space"):
             env_obs_space = self.dataset_observation_space  # an attached VecEnv shows the flattened view
+        elif is_flattened_view(env_obs_space, dataset.observation_space):
+            env_obs_space = dataset.observation_space  # flattened by the user (a VecEnv of Dict envs needs it)
         check_action_space(env_act_space, "the env")
         check_same_spaces(env_obs_space, env_act_space, dataset, "dataset", "the env", env_id=_env_id(env))
         self.dataset_observation_space = dataset.observation_space
@@ -311,6 +327,7 @@ class ADR(BaseAlgorithm):
     def _flatten_env(self, env: gym.Env | VecEnv) -> gym.Env | VecEnv:
         """Keep the env's own observation space for ``predict``; give SB3 a flat-Box view of the env."""
         check_action_space(env.action_space, "the env")
+        _refuse_observation_normalisation(env)
         if not hasattr(self, "dataset_observation_space"):
             self.dataset_observation_space = env.observation_space
         if isinstance(env.observation_space, spaces.Box):
@@ -321,6 +338,23 @@ class ADR(BaseAlgorithm):
                 "gymnasium.wrappers.FlattenObservation before vectorising it, or pass a plain gymnasium.Env."
             )
         return gym.wrappers.FlattenObservation(env)
+
+    def set_env(self, env: GymEnv | str, force_reset: bool = True) -> None:
+        """SB3's ``set_env`` for an offline algorithm: any number of envs (``learn`` never steps them; they are for
+        callbacks), Dict observations flattened as at construction, and a model loaded without an env takes one.
+
+        :param env: a Gymnasium env, a VecEnv or an env id, with the spaces the model was trained for
+        :param force_reset: kept for SB3's signature (ADR keeps no last observation)
+        """
+        if isinstance(env, str):
+            env = make_env(env)
+        env = self._wrap_env(self._flatten_env(env), self.verbose)
+        check_for_correct_spaces(env, self.observation_space, self.action_space)
+        self._vec_normalize_env = unwrap_vec_normalize(env)
+        if force_reset:
+            self._last_obs = None
+        self.n_envs = env.num_envs
+        self.env = env
 
     def _training_tensors(self) -> None:
         """Put D = D^ u D* on the device as contiguous tensors: D^ rows first, then D* rows."""

@@ -166,6 +166,16 @@ def flat_observation_space(space: spaces.Space) -> spaces.Box:
     return spaces.Box(low=flat.low.astype(np.float32), high=flat.high.astype(np.float32), dtype=np.float32)
 
 
+def is_flattened_view(observation_space: spaces.Space, dataset_space: spaces.Space) -> bool:
+    """Whether an env's Box observation space is the flat view of a Dict/Tuple dataset space (the env was wrapped
+    in ``gymnasium.wrappers.FlattenObservation``, which a VecEnv of Dict-observation envs needs)."""
+    return (
+        isinstance(observation_space, spaces.Box)
+        and not isinstance(dataset_space, spaces.Box)
+        and _same_space(observation_space, spaces.flatten_space(dataset_space))
+    )
+
+
 def check_action_space(action_space: spaces.Space, source: str) -> None:
     """ADR regresses continuous actions: refuse anything but a bounded Box."""
     if not isinstance(action_space, spaces.Box):

@@ -17,6 +17,7 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_adr import ADR
 from tests.conftest import SMALL
@@ -154,6 +155,13 @@ def test_adam_is_fused_by_default_but_not_against_another_mode_the_user_asked_fo
     assert default["fused"] is True
     chosen = make(hopper_ids, policy_kwargs={"optimizer_kwargs": {mode: True}}).policy.optimizer.defaults
     assert chosen[mode] is True and not chosen["fused"]
+
+
+def test_an_env_that_normalises_observations_is_refused(hopper_ids):
+    """ADR normalises the datasets' raw observations itself: behind VecNormalize the policy would see them twice."""
+    with pytest.raises(ValueError, match=r"VecNormalize\(norm_obs=True\).*normalised twice"):
+        make(hopper_ids, env=VecNormalize(DummyVecEnv([lambda: gym.make("Hopper-v5")])))
+    make(hopper_ids, env=VecNormalize(DummyVecEnv([lambda: gym.make("Hopper-v5")]), norm_obs=False))
 
 
 def test_get_and_set_parameters(small_model, hopper_ids, tmp_path):

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_adr import ADR
 from sb3_adr.data import flatten_batch
@@ -57,6 +58,26 @@ def test_kitchen_evaluates_on_a_flattened_env_and_survives_save_load(kitchen_mod
     with_env = ADR.load(tmp_path / "kitchen", env=env)
     with_env.learn(5, reset_num_timesteps=False)
     assert with_env.num_timesteps == kitchen_model.num_timesteps + 5
+
+
+def _flat_kitchen_env():
+    return gym.wrappers.FlattenObservation(make_env("FrankaKitchen-v1", max_episode_steps=5))
+
+
+def test_a_vec_env_of_flattened_dict_envs_is_taken_at_construction_and_by_set_env(kitchen_id, kitchen_model, tmp_path):
+    """A VecEnv needs Box observations, so the error for a Dict VecEnv says to flatten each env: that advice
+    must then be accepted (at construction the flat Box is compared with the dataset's Dict space)."""
+    vec_env = DummyVecEnv([_flat_kitchen_env, _flat_kitchen_env])
+    model = ADR("MlpPolicy", vec_env, dataset=kitchen_id, demonstrations=kitchen_id, n_demos=1, **SMALL)
+    assert model.n_envs == 2 and model.observation_space == kitchen_model.observation_space
+    obs, _ = make_env("FrankaKitchen-v1").reset(seed=0)
+    assert model.predict(obs)[0].shape == (9,)
+    kitchen_model.save(tmp_path / "kitchen")
+    loaded = ADR.load(tmp_path / "kitchen")
+    loaded.set_env(vec_env)  # SB3's pattern after loading without an env; any number of envs (ADR never steps)
+    assert loaded.get_env().num_envs == 2
+    loaded.set_env(make_env("FrankaKitchen-v1"))  # the Dict env itself, flattened as at construction
+    assert loaded.get_env().observation_space == kitchen_model.observation_space
 
 
 def test_adroit_door_trains_and_reports_success_rate(door_id):
