@@ -35,14 +35,17 @@ from sb3_adr.data import (
     TransitionSet,
     check_action_space,
     check_same_spaces,
+    data_hash,
     dataset_name,
-    is_flattened_view,
+    episode_subset,
     flat_observation_space,
     flatten_batch,
+    is_flattened_view,
     load_transitions,
     observation_statistics,
     recover_env,
     resolve_dataset,
+    select_episodes,
 )
 from sb3_adr.density import (
     DENSITY_ESTIMATORS,
@@ -221,6 +224,9 @@ class ADR(BaseAlgorithm):
 
         self.dataset = dataset
         self.demonstrations = demonstrations
+        # The episodes of a filtered MinariDataset (None: all), saved with the ids so a loaded model reads them.
+        self.dataset_episodes: list[int] | None = None
+        self.demonstrations_episodes: list[int] | None = None
         self.n_demos = n_demos
         self.batch_size = batch_size
         self.objective = objective
@@ -242,6 +248,9 @@ class ADR(BaseAlgorithm):
         self.download = download
         self.density_trained = False
         self.density_weights: th.Tensor | None = None
+        # What W was computed on (``data_hash`` of D), saved with it: a model loaded with other data of the
+        # same size (another dataset, remade data under the same id) must not regress with the old W.
+        self.density_weights_data_hash: str | None = None
         self._data: dict[str, TransitionSet] | None = None
 
         if isinstance(env, str):
@@ -298,8 +307,13 @@ class ADR(BaseAlgorithm):
                 f"`{missing}` is missing: ADR needs both `dataset` and `demonstrations`. To take the demonstrations "
                 "from the same dataset (as the paper does for Adroit and Kitchen), pass it twice with n_demos=1."
             )
+        # An id (a loaded model's) is restricted to the episodes the model recorded; a MinariDataset is taken as is.
         dataset = resolve_dataset(self.dataset, "dataset", self.download)
+        if isinstance(self.dataset, str):
+            dataset = select_episodes(dataset, self.dataset_episodes, "dataset")
         demonstrations = resolve_dataset(self.demonstrations, "demonstrations", self.download)
+        if isinstance(self.demonstrations, str):
+            demonstrations = select_episodes(demonstrations, self.demonstrations_episodes, "demonstrations")
         check_same_spaces(
             dataset.observation_space,
             dataset.action_space,
@@ -307,6 +321,8 @@ class ADR(BaseAlgorithm):
             "demonstrations",
             f"`dataset` ({dataset_name(dataset)})",
         )
+        if hasattr(self, "dataset_observation_space"):  # a loaded model: its spaces are fixed, the data must fit
+            check_same_spaces(self.dataset_observation_space, self.action_space, dataset, "dataset", "the model")
         if env is None:
             env = recover_env(dataset)
         env_obs_space, env_act_space = env.observation_space, env.action_space
@@ -322,6 +338,7 @@ class ADR(BaseAlgorithm):
         expert = load_transitions(demonstrations, "demonstrations", top_k=self.n_demos)
         self._data = {"suboptimal": suboptimal, "expert": expert}
         self.dataset, self.demonstrations = dataset_name(dataset), dataset_name(demonstrations)
+        self.dataset_episodes, self.demonstrations_episodes = episode_subset(dataset), episode_subset(demonstrations)
         return env
 
     def _flatten_env(self, env: gym.Env | VecEnv) -> gym.Env | VecEnv:
@@ -364,6 +381,7 @@ class ADR(BaseAlgorithm):
         suboptimal, expert = self._data["suboptimal"], self._data["expert"]
         all_data = TransitionSet.concatenate([suboptimal, expert], name="D")
         self._n_suboptimal, self._n_expert = len(suboptimal), len(expert)
+        self._data_hash = data_hash(all_data, self._n_suboptimal)
         self._observations = th.as_tensor(all_data.observations, device=self.device)
         self._actions = th.as_tensor(all_data.actions, device=self.device)
         if not self.density_trained:  # a loaded model built its estimators before the data was read
@@ -568,6 +586,7 @@ class ADR(BaseAlgorithm):
                 "estimators; retrain with a lower density_learning_rate or check the data for extreme values."
             )
         self.density_weights = weights
+        self.density_weights_data_hash = self._data_hash
         return weights
 
     def set_density_weights(self, weights: th.Tensor | np.ndarray) -> None:
@@ -585,6 +604,7 @@ class ADR(BaseAlgorithm):
         if not th.isfinite(weights).all():
             raise ValueError("density weights contain NaN or inf: recompute them with compute_density_weights().")
         self.density_weights = weights
+        self.density_weights_data_hash = self._data_hash
 
     def density_weight(self, observations: th.Tensor | np.ndarray, actions: th.Tensor | np.ndarray) -> th.Tensor:
         """``W(s, a) = log P^(a|s) - log P*(a|s)`` for flat observations and actions (importance-sampled)."""
@@ -674,6 +694,12 @@ class ADR(BaseAlgorithm):
         if self.density_weights is not None and self.density_weights.shape != (n_all,):
             warnings.warn(
                 f"The saved density weights are for {len(self.density_weights)} samples, D has {n_all}: recomputing."
+            )
+            self.density_weights = None
+        elif self.density_weights is not None and self.density_weights_data_hash not in (None, self._data_hash):
+            warnings.warn(
+                "The saved density weights were computed on other data than D (another dataset, demonstrations or "
+                "n_demos, or data remade under the same id): recomputing them with the estimators."
             )
             self.density_weights = None
         if self.objective not in ("unweighted", "max_expert_density"):

@@ -8,6 +8,7 @@ observations are flattened the Gymnasium way, and non-finite values are refused 
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
 import warnings
@@ -80,6 +81,30 @@ class TransitionSet:
 def dataset_name(dataset: MinariDataset | str) -> str:
     """A readable name: the dataset id."""
     return dataset if isinstance(dataset, str) else dataset.spec.dataset_id
+
+
+def episode_subset(dataset: MinariDataset) -> list[int] | None:
+    """The episodes a dataset view holds (``filter_episodes``, ``MinariDataset(..., episode_indices=...)``) as
+    plain ints, or ``None`` when it holds all of them: a saved model records the subset next to the id."""
+    indices = np.asarray(dataset.episode_indices)
+    if np.array_equal(indices, np.arange(dataset.storage.total_episodes)):
+        return None
+    return [int(index) for index in indices]
+
+
+def select_episodes(dataset: MinariDataset, indices: Sequence[int] | None, role: str) -> MinariDataset:
+    """The view of ``dataset`` on ``indices`` (all episodes for ``None``), as a saved model recorded it."""
+    if indices is None:
+        return dataset
+    total = dataset.storage.total_episodes
+    bad = [index for index in indices if not 0 <= int(index) < total]
+    if bad or not len(indices):
+        raise ValueError(
+            f"`{role}` ({dataset_name(dataset)}) has {total} episodes, but the model was trained on a subset of "
+            f"episodes {list(indices)[:5]}...: it no longer matches. Pass the subset again (a MinariDataset, e.g. "
+            "made with filter_episodes) as this argument."
+        )
+    return MinariDataset(dataset.storage, episode_indices=np.asarray(indices, dtype=np.int64))
 
 
 def resolve_dataset(dataset: MinariDataset | str, role: str, download: bool = True) -> MinariDataset:
@@ -164,6 +189,16 @@ def flat_observation_space(space: spaces.Space) -> spaces.Box:
     if not isinstance(flat, spaces.Box):
         raise TypeError(f"Observation space {space} does not flatten to a Box.")
     return spaces.Box(low=flat.low.astype(np.float32), high=flat.high.astype(np.float32), dtype=np.float32)
+
+
+def data_hash(data: TransitionSet, n_suboptimal: int) -> str:
+    """A digest of D's observations and actions and of where D^ ends (about 0.2 s per 1e6 rows): what the
+    density weights W were computed on, so that W saved with a model is never used for other data."""
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(str((data.observations.shape, data.actions.shape, n_suboptimal)).encode())
+    for array in (data.observations, data.actions):
+        digest.update(np.ascontiguousarray(array).data)
+    return digest.hexdigest()
 
 
 def is_flattened_view(observation_space: spaces.Space, dataset_space: spaces.Space) -> bool:

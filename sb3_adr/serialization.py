@@ -29,6 +29,7 @@ import torch as th
 from minari.serialization import deserialize_space, serialize_space
 from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule, get_device, get_system_info
 
+from sb3_adr.data import dataset_name
 from sb3_adr.policies import ACTIVATIONS, ADRPolicy
 
 if TYPE_CHECKING:
@@ -70,7 +71,14 @@ HYPERPARAMETERS = (
     "verbose",
     "seed",
 )
-STATE = ("num_timesteps", "_n_updates", "density_trained")
+STATE = (
+    "num_timesteps",
+    "_n_updates",
+    "density_trained",
+    "density_weights_data_hash",
+    "dataset_episodes",  # the episodes of a filtered dataset (None: all); reset when the dataset is replaced
+    "demonstrations_episodes",
+)
 # Every attribute the model file holds: ADR.save refuses to exclude these (and there is nothing else to include).
 SAVED_NAMES = (*MODULES, *HYPERPARAMETERS, *STATE, *SPACES, "learning_rate", "policy_kwargs", "density_weights")
 # Stored names that ADR.load cannot take from custom_objects or keyword arguments: the file's tensors decide
@@ -88,6 +96,10 @@ NOT_REPLACEABLE = {
     "density_weights": (
         "W is read from the file, or recomputed by learn. To use other weights, call model.set_density_weights(W) "
         "after loading"
+    ),
+    "density_weights_data_hash": (
+        "it records which data the saved W was computed on, and learn compares it with the data it reads (W is "
+        "recomputed for other data). To use other weights, call model.set_density_weights(W) after loading"
     ),
 }
 
@@ -362,6 +374,9 @@ def load_model(
         setattr(model, name, fields[name])
     for name, value in overrides.items():
         setattr(model, name, value)
+    for role in ("dataset", "demonstrations"):  # a replaced dataset comes whole, or as the MinariDataset given
+        if (role in overrides or role in custom_objects) and f"{role}_episodes" not in {**custom_objects, **overrides}:
+            setattr(model, f"{role}_episodes", None)
     model._setup_model()
     model.set_parameters(params, exact_match=True, device=device)
     if isinstance(weights, th.Tensor):
@@ -513,6 +528,29 @@ def load_density(model: ADR, path: str | Path, label: str | None = None) -> None
             )
         module.load_state_dict(payload[f"{role}_density"])
         module.eval()
+    _warn_on_other_provenance(model, payload, label)
+
+
+def _warn_on_other_provenance(model: ADR, payload: dict[str, Any], label: str) -> None:
+    """Estimators trained on other data or with another ``ade_weight`` load (sharing them is the point of the
+    file), but W then describes that training: e.g. the "without ADE" ablation would use ADE-trained estimators."""
+    current = {
+        "dataset": dataset_name(model.dataset),
+        "demonstrations": dataset_name(model.demonstrations),
+        "n_demos": model.n_demos,
+        "ade_weight": model.ade_weight,
+    }
+    differ = [
+        f"{key}={payload[key]!r} (this model: {value!r})"
+        for key, value in current.items()
+        if payload.get(key) is not None and payload[key] != value
+    ]
+    if differ:
+        warnings.warn(
+            f"{label}: its estimators were trained with {', '.join(differ)}; W will describe that training, not "
+            "this model's data and settings.",
+            stacklevel=4,
+        )
 
 
 # ------------------------------------------------------------------- policy

@@ -3,12 +3,15 @@
 import io
 import json
 import time
+import warnings
 import zipfile
 
 import gymnasium as gym
+import minari
 import numpy as np
 import pytest
 import torch as th
+from minari import MinariDataset
 from stable_baselines3.common.callbacks import (
     CallbackList,
     CheckpointCallback,
@@ -20,6 +23,9 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_adr import ADR
+from sb3_adr.datasets.rollout import collect_episodes
+from sb3_adr.datasets.writer import dataset_exists, write_dataset
+from sb3_adr.envs import TARGET_REACH_ID
 from tests.conftest import SMALL
 
 
@@ -104,6 +110,51 @@ def test_load_with_env_of_another_action_space_is_refused(small_model, tmp_path)
     rescaled = gym.wrappers.RescaleAction(gym.make("Hopper-v5"), -2.0, 2.0)  # same observations, other bounds
     with pytest.raises(ValueError, match=r"The env's action space Box\(-2.0, 2.0, \(3,\), float32\) differs"):
         ADR.load(tmp_path / "m.zip", env=rescaled)
+
+
+def test_saved_weights_are_not_used_for_other_data_of_the_same_size(target_reach_ids, tmp_path):
+    """W is checked against the data it was computed on, not only against its length: Minari's MuJoCo datasets
+    all have 1e6 steps, so another dataset (or data remade under the same id) often has the same size."""
+    mixed, expert = target_reach_ids  # D^: 50 episodes of 50 steps
+    other = "test/reach_other/random-v0"
+    if not dataset_exists(other):
+        write_dataset(other, collect_episodes(TARGET_REACH_ID, None, n_episodes=50, seed=123), env_id=TARGET_REACH_ID)
+    model = ADR("MlpPolicy", dataset=mixed, demonstrations=expert, n_demos=2, **SMALL)
+    model.learn(2)
+    model.save(tmp_path / "m.zip")
+    same = ADR.load(tmp_path / "m.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # the same data: W is used as saved
+        same.learn(1, reset_num_timesteps=False)
+    assert th.equal(same.density_weights.cpu(), model.density_weights.cpu())
+    loaded = ADR.load(tmp_path / "m.zip", dataset=other)
+    with pytest.warns(UserWarning, match="computed on other data than D"):
+        loaded.learn(1, reset_num_timesteps=False)
+    assert loaded._n_suboptimal == model._n_suboptimal  # same size: only the contents tell them apart
+    assert loaded.density_weights_data_hash != model.density_weights_data_hash
+
+
+def test_a_filtered_dataset_is_saved_with_its_episodes_and_read_again_after_load(hopper_ids, tmp_path):
+    dataset_id, _ = hopper_ids
+    full = minari.load_dataset(dataset_id)
+    subset = MinariDataset(full.storage, episode_indices=np.arange(0, full.total_episodes, 2))
+    model = ADR("MlpPolicy", "Hopper-v5", dataset=subset, demonstrations=hopper_ids[1], n_demos=2, **SMALL)
+    model.learn(2)
+    model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip")
+    loaded.learn(2, reset_num_timesteps=False)
+    assert loaded.dataset == dataset_id and loaded.dataset_episodes == list(range(0, full.total_episodes, 2))
+    assert loaded._n_suboptimal == model._n_suboptimal < full.total_steps
+    replaced = ADR.load(tmp_path / "m.zip", dataset=dataset_id)  # another dataset named: all of its episodes
+    replaced.learn(1, reset_num_timesteps=False)
+    assert replaced.dataset_episodes is None and replaced._n_suboptimal == full.total_steps
+
+
+def test_a_loaded_model_refuses_data_of_other_spaces_naming_the_argument(small_model, target_reach_ids, tmp_path):
+    small_model.save(tmp_path / "m.zip")
+    loaded = ADR.load(tmp_path / "m.zip", dataset=target_reach_ids[0], demonstrations=target_reach_ids[1])
+    with pytest.raises(ValueError, match=r"`dataset` \(.*\) has observation space .* but the model has"):
+        loaded.learn(1, reset_num_timesteps=False)
 
 
 def test_a_custom_learning_rate_callable_is_saved_as_its_final_value_with_a_warning(hopper_ids, tmp_path):
@@ -240,6 +291,19 @@ def test_density_from_reuses_estimators(small_model, hopper_ids, tmp_path):
             assert th.equal(a, b)
     with pytest.raises(ValueError, match="does not match"):
         make(hopper_ids, density_from=str(tmp_path / "density.pt"), density_kwargs={"hidden_dim": 16})
+
+
+def test_density_from_estimators_of_other_data_or_ade_weight_warn(small_model, hopper_ids, tmp_path):
+    """They load (sharing estimators is the point of the file), but e.g. the "without ADE" ablation must not use
+    ADE-trained estimators unawares."""
+    small_model.save_density(tmp_path / "density.pt")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        make(hopper_ids, density_from=str(tmp_path / "density.pt"))  # the same data and settings: no warning
+    with pytest.warns(
+        UserWarning, match=r"trained with n_demos=3 \(this model: 2\), ade_weight=1.0 \(this model: 0.0\)"
+    ):
+        make(hopper_ids, density_from=str(tmp_path / "density.pt"), n_demos=2, ade_weight=0)
 
 
 def test_density_weight_is_log_suboptimal_minus_log_expert(small_model, monkeypatch):
@@ -437,6 +501,11 @@ def test_load_custom_objects_must_be_a_dict_and_is_checked_before_the_file(tmp_p
         ("density_trained", False, r"it follows the file.*model\.pretrain_density\(\) after loading"),
         ("density_from", "missing.pt", r"the estimators come from the file.*model\.load_density\(path\) after loading"),
         ("density_weights", th.zeros(3), r"W is read from the file.*model\.set_density_weights\(W\)"),
+        (
+            "density_weights_data_hash",
+            "0",
+            r"it records which data the saved W was computed on.*set_density_weights\(W\)",
+        ),
     ],
 )
 @pytest.mark.parametrize("given_as", ["custom_objects", "keyword"])
