@@ -57,8 +57,15 @@ def record_key(record: dict) -> str:
 
 
 def latest_records(records: Records) -> Records:
-    """One record per run key (the last one written wins)."""
-    return list({record_key(record): record for record in records}.values())
+    """One record per run key: the one that finished last (of equal times, the last written). Apply it after
+    ``split_by_data``: a key's records on two datasets are two runs, not a rerun (an old-data record written
+    after the new one must not hide it)."""
+    latest: dict[str, dict] = {}
+    for record in records:
+        key = record_key(record)
+        if key not in latest or _finished_at(record) >= _finished_at(latest[key]):
+            latest[key] = record
+    return list(latest.values())
 
 
 def _data(record: dict) -> tuple[Any, Any, Any]:
@@ -77,15 +84,21 @@ def same_data(a: dict, b: dict) -> bool:
     return _data(a) == _data(b) and (None in fa or None in fb or fa == fb)
 
 
-def split_by_data(records: Records) -> tuple[Records, Records]:
-    """(kept, left out): per (profile, source, task), the records on the data of its most recent run, and those on
-    other data (the task's datasets were remade since, e.g. as ``-v1``): one table row never mixes two datasets."""
+def split_by_data(records: Records, config: Config | None = None) -> tuple[Records, Records]:
+    """(kept, left out): per (profile, source, task), the records on one data, and those on other data (the task's
+    datasets were remade since, e.g. as ``-v1``): one table row never mixes two datasets.
+
+    The data kept is the one the task names now in ``config`` when it has runs on it (a run of an old process that
+    lands later does not bring the old data back), otherwise that of the task's most recent run.
+    """
+    planned = _planned_data_of(config, {(r["profile"], r.get("source")) for r in records}) if config else {}
 
     def task_of(record: dict) -> tuple:
         return record["profile"], record.get("source"), record["task"]
 
-    def rank(record: dict) -> tuple:  # fingerprinted records first: one without them matches any fingerprint
-        return record.get("dataset_fingerprint") is not None, _finished_at(record)
+    def rank(record: dict) -> tuple:  # fingerprinted records next: one without them matches any fingerprint
+        on_planned = _data(record) == planned.get(task_of(record))
+        return on_planned, record.get("dataset_fingerprint") is not None, _finished_at(record)
 
     newest: dict[tuple, dict] = {}
     for record in records:
@@ -95,6 +108,18 @@ def split_by_data(records: Records) -> tuple[Records, Records]:
     kept = [record for record in records if same_data(record, newest[task_of(record)])]
     left_out = [record for record in records if not same_data(record, newest[task_of(record)])]
     return kept, left_out
+
+
+def _planned_data_of(config: Config, slices: set[tuple[str, Any]]) -> dict[tuple, tuple]:
+    """``{(profile, source, task): (dataset, demonstrations, n_demos)}`` the config plans now, for these slices."""
+    planned = {}
+    for profile, source in slices:
+        try:
+            data = planned_data(config, profile, source)
+        except ConfigError:  # a profile or source this config does not define
+            continue
+        planned.update({(profile, source, task): value for task, value in data.items()})
+    return planned
 
 
 def _finished_at(record: dict) -> datetime.datetime:
@@ -252,7 +277,7 @@ def overview_table(config: Config, tasks: dict[str, dict[str, Records]], key: st
 def summary_markdown(records: Records, profile: str, source: str, config: Config | None = None) -> str:
     """The small table ``run_all.py`` prints and saves as ``<out>/summary.md``."""
     config = config or load_config()
-    groups = group_records(split_by_data(latest_records(records))[0])
+    groups = group_records(split_by_data(records, config)[0])
     keys = [k for k in groups if k[:2] == (profile, source)]
     current = current_budget_id(config, profile)
     earlier = []
@@ -399,7 +424,8 @@ def interval_engine() -> tuple[str, Callable[[dict, Callable, int], tuple[dict, 
 
         engine({"probe": np.ones((2, 2))}, lambda x: np.array([x.mean()]), 5)
         return "rliable.library.get_interval_estimates", engine
-    except Exception as error:  # ImportError, or arch's TypeError at call time
+    except Exception as error:  # arch missing or broken (ImportError; TypeError at call time); rliable.metrics,
+        # which aggregates and improvements use, needs only scipy, and rliable is in the bench extra
         return f"stratified bootstrap implemented in report.py (rliable.library unusable: {type(error).__name__})", (
             _own_intervals
         )
@@ -719,6 +745,8 @@ def _group_section(
             "evaluations.",
             "",
         ]
+    on_current_data, superseded = split_superseded(config, profile, source, tasks) if current else (tasks, [])
+    oracles = [a for a in algorithm_order(config, _names(tasks)) if _is_oracle(config, a)]
     lines += [
         "### Final score, mean ± std over seeds (the headline)",
         "",
@@ -730,10 +758,11 @@ def _group_section(
         "",
         "### What the numbers say",
         "",
-        *findings(config, tasks, [a for a in algorithm_order(config, _names(tasks)) if _is_oracle(config, a)]),
+        *_superseded_note(superseded),
+        *findings(config, on_current_data, oracles),
         "",
     ]
-    lines += _aggregate_section(config, tasks, img_dir, stem, options)
+    lines += _aggregate_section(config, on_current_data, img_dir, stem, options)
     plot_curves(config, source, tasks, img_dir / f"curves_{stem}.png")
     lines += ["### Learning curves", "", f"![learning curves](img/curves_{stem}.png)", ""]
     if plot_action_tsne(config, out_dir, tasks, img_dir / f"actions_tsne_{stem}.png", options.tsne_points):
@@ -760,9 +789,15 @@ def _group_section(
     for task, algorithms in tasks.items():
         runs = [r for records in algorithms.values() for r in records]
         record = next((r for r in runs if r.get("dataset_fingerprint")), runs[0])
+        with_fingerprints = sum(bool(r.get("dataset_fingerprint")) for r in runs)
         fingerprints = (
-            f" (fingerprints `{record['dataset_fingerprint']}`, `{record.get('demonstrations_fingerprint')}`)"
-            if record.get("dataset_fingerprint")
+            f" (fingerprints `{record['dataset_fingerprint']}`, `{record.get('demonstrations_fingerprint')}`"
+            + (
+                f" on {with_fingerprints} of {len(runs)} runs; the others predate fingerprints and match by id)"
+                if with_fingerprints < len(runs)
+                else ")"
+            )
+            if with_fingerprints
             else ""
         )
         lines += [
@@ -792,6 +827,34 @@ def planned_data(config: Config, profile: str, source: str) -> dict[str, tuple[s
     """``{task: (dataset, demonstrations, n_demos)}``: the data each planned task reads now."""
     plan, _, _ = select_plan(config, profile, source=source)
     return {run.task.name: (run.task.dataset, run.task.demonstrations, run.task.n_demos) for run in plan.runs}
+
+
+def split_superseded(
+    config: Config, profile: str, source: str, tasks: dict[str, dict[str, Records]]
+) -> tuple[dict[str, dict[str, Records]], list[str]]:
+    """(tasks on the data their config names now, names of the others): a task whose runs are all on datasets
+    it no longer reads (e.g. ``-v0`` data that was lost and remade as ``-v1``) stays in the tables, but not in
+    the findings and aggregates, which must describe the current benchmark."""
+    try:
+        data = planned_data(config, profile, source)
+    except ConfigError:  # a source the profile's task lists do not define: nothing to compare with
+        return tasks, []
+    superseded = [
+        task
+        for task, algorithms in tasks.items()
+        if task in data and any(_data(r) != data[task] for runs in algorithms.values() for r in runs)
+    ]
+    return {t: a for t, a in tasks.items() if t not in superseded}, superseded
+
+
+def _superseded_note(superseded: list[str]) -> list[str]:
+    if not superseded:
+        return []
+    return [
+        f"- Not in these statements nor in the aggregates: {', '.join(superseded)}, whose runs so far are on "
+        "datasets the task no longer names (see Progress); their rows above are for reference until the runs on "
+        "the current data land."
+    ]
 
 
 def _progress(config: Config, profile: str, source: str, tasks: dict[str, dict[str, Records]]) -> list[str]:
@@ -1023,11 +1086,13 @@ def results_markdown(
         "",
         "- **Final score** (the headline) = mean D4RL-normalised score (x100, with the dataset's reference scores) "
         "of the last evaluations of a run, mean ± sample std (ddof=1) over seeds; `(n=k)` marks a cell with fewer "
-        "seeds than the fullest cell of its table. Each evaluation = deterministic episodes.",
+        "seeds than the fullest cell of its table. Each evaluation = deterministic episodes (how many: the "
+        "Budget line); the learning curves show the mean ± sample std over seeds.",
         f"- **{MAX_LABEL}** = the maximum over all evaluations of a run (what the paper's tables average): an "
         "optimistic number, shown only as a secondary column (docs/index.md, Honesty notes).",
         "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
-        "training. Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
+        "training, ± the paper's std over its seeds (a population std, ddof=0, as its own all-seeds table gives "
+        "it). Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
         "ones): context, not a like-for-like comparison.",
         *_alias_notes(config, records),
         _oracle_note(config, records),
@@ -1065,12 +1130,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     options = build_parser().parse_args(argv)
     options.command = shlex.join(["python", "benchmarks/report.py", *(sys.argv[1:] if argv is None else argv)])
     results_path = Path(options.results)
-    records = latest_records(read_records(results_path))
+    records = read_records(results_path)
     if options.profile:
         records = [r for r in records if r["profile"] in options.profile]
     if options.source:
         records = [r for r in records if r.get("source") in options.source]
-    records, left_out = split_by_data(records)
+    config = load_config(options.config_dir)
+    records, left_out = split_by_data(records, config)
+    records, left_out = latest_records(records), latest_records(left_out)
     if not records:
         print(
             f"report.py: no finished runs in {results_path} (for the selection): run benchmarks/run_all.py first "
@@ -1080,7 +1147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 1
     out = Path(options.out)
-    text = results_markdown(records, load_config(options.config_dir), results_path, out, options, left_out)
+    text = results_markdown(records, config, results_path, out, options, left_out)
     atomic_write_text(out / "results.md", text)
     print(f"wrote {out / 'results.md'} and figures in {out / 'img'}/ from {len(records)} runs")
     return 0

@@ -268,21 +268,52 @@ def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data
     ]
     new = _record("walker2d-medium-expert", "bc_all", 0, 50.0, finished_at="2026-12-16T10:00:00+0000", **v1)
     other_task = _record("hopper-medium", "bc_all", 0, 30.0, finished_at="2026-12-13T00:00:00+0000")
-    kept, left_out = report.split_by_data(report.latest_records([*old, other_task, new]))
+    kept, left_out = report.split_by_data([*old, other_task, new])
+    kept, left_out = report.latest_records(kept), report.latest_records(left_out)
     assert [(r["task"], r["seed"], r["final_score"]) for r in kept] == [
-        ("walker2d-medium-expert", 0, 50.0),
         ("hopper-medium", 0, 30.0),
+        ("walker2d-medium-expert", 0, 50.0),
     ]
-    assert [(r["seed"], r["dataset"]) for r in left_out] == [(2, "local/walker2d/medium-expert-v0")]
+    assert [(r["seed"], r["dataset"]) for r in left_out] == [(0, old[0]["dataset"]), (2, old[1]["dataset"])]
     (note,) = report.left_out_note(left_out)
     assert (
-        "1 runs on other data than their task's latest runs (walker2d-medium-expert: 1 on "
+        "2 runs on other data than their task's latest runs (walker2d-medium-expert: 2 on "
         "`local/walker2d/medium-expert-v0` / `local/walker2d/expert-v0` (D* = 5 episodes)" in note
     )
+    # An old-data record written after the new run of its key (a job started before the config moved on) is an
+    # old run, left out: it must neither replace the new run (as deduplicating by key before the split would) nor
+    # bring the old data back (the data the config names wins over the newest record's).
+    assert report.planned_data(CONFIG, "standard", "local")["walker2d-medium-expert"] == (*v1.values(), 5)
+    late_old = {**old[0], "finished_at": "2026-12-16T11:00:00+0000"}
+    kept, left_out = report.split_by_data([*old, other_task, new, late_old], CONFIG)
+    assert [(r["task"], r["seed"], r["final_score"]) for r in report.latest_records(kept)] == [
+        ("hopper-medium", 0, 30.0),
+        ("walker2d-medium-expert", 0, 50.0),
+    ]
+    assert late_old in left_out
+    # Of two records of one key on the same data, the one that finished last wins, whatever the file order.
+    rerun = {**new, "final_score": 60.0, "finished_at": "2026-12-16T09:00:00+0000"}
+    assert [r["final_score"] for r in report.latest_records([new, rerun])] == [50.0]
     assert report.left_out_note([]) == []
     # Records without ids (hand-written) are named too, not a crash.
     bare = {k: v for k, v in old[1].items() if k not in ("dataset", "demonstrations")}
     assert "on `None` / `None`" in report.left_out_note([bare, old[0]])[0]
+
+
+def test_tasks_whose_runs_are_on_superseded_data_stay_out_of_findings_and_aggregates():
+    """walker2d-medium-expert on -v0 (lost and remade as -v1, which the config names now) is shown in the tables
+    but must not move the aggregates and statements of the current benchmark."""
+    data = report.planned_data(CONFIG, "standard", "local")
+    current = {"dataset": data["hopper-medium"][0], "demonstrations": data["hopper-medium"][1]}
+    old = {"dataset": "local/walker2d/medium-expert-v0", "demonstrations": "local/walker2d/expert-v0"}
+    assert data["walker2d-medium-expert"][0] != old["dataset"]
+    records = [_record("hopper-medium", "bc_all", 0, 30.0, **current)]
+    records += [_record("walker2d-medium-expert", "bc_all", 0, 50.0, **old)]
+    kept, superseded = report.split_superseded(CONFIG, "standard", "local", _tasks(records))
+    assert list(kept) == ["hopper-medium"] and superseded == ["walker2d-medium-expert"]
+    assert report.split_superseded(CONFIG, "standard", "no-such-source", _tasks(records))[1] == []
+    (note,) = report._superseded_note(superseded)
+    assert "Not in these statements nor in the aggregates: walker2d-medium-expert" in note
 
 
 def test_same_ids_with_other_fingerprints_are_other_data_but_a_missing_fingerprint_is_not():

@@ -1,4 +1,5 @@
-# The paper's published ADR numbers (mean +- std over seeds {0, 2, 4, 6}), from /work/shared/paper/adr_paper.tex:
+# The paper's published ADR numbers (mean +- population std, ddof=0, over seeds {0, 2, 4, 6}), from
+# /work/shared/paper/adr_paper.tex:
 # Table "Experimental results of Gym-Mujoco domain" (LfD(5)) and Table "Experimental results of Kitchen and
 # Androits domains" (LfD(1)). Measured on the D4RL v2 datasets and envs, and each seed's value is the MAXIMUM
 # normalised score seen during training (Table "Experimental results from All seeds": "the value of each seed is
