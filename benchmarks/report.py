@@ -672,7 +672,8 @@ def _comparison(config: Config, tasks: dict[str, dict[str, Records]], adr: str, 
         ours, theirs = scores(task)
         seeds = sorted(compared[task])
         on_seeds = f", seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}" if partial(task) else ""
-        return f"{task} ({ours:.1f} vs {theirs:.1f}{on_seeds})"
+        digits = 1 if f"{ours:.1f}" != f"{theirs:.1f}" else 2  # "44.5 vs 44.5" would hide which is higher
+        return f"{task} ({ours:.{digits}f} vs {theirs:.{digits}f}{on_seeds})"
 
     worse = [t for t in compared if scores(t)[0] <= scores(t)[1]]
     sentence = (

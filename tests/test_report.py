@@ -134,6 +134,10 @@ def test_findings_compare_each_task_on_the_seeds_both_algorithms_have():
     (demos,) = [line for line in lines if "`bc_demos`" in line]
     assert "on 0 of 1 tasks" in demos and "t1 (2.0 vs 6.5, seeds 0, 1)" in demos
     assert any("2 of 3 (task, algorithm) cells have fewer than 3 seeds" in line for line in lines)
+    # Scores equal to one decimal get two, so that the sentence shows which is higher.
+    close = [_record("t2", "adr_upper_bound", 0, 44.48), _record("t2", "bc_all", 0, 44.53)]
+    (line,) = [line for line in report.findings(CONFIG, _tasks(close)) if "`bc_all (= adr_no_dwr)`" in line]
+    assert "t2 (44.48 vs 44.53)" in line
 
 
 def test_std_over_seeds_is_the_sample_std_and_short_cells_are_marked():
