@@ -720,10 +720,19 @@ def findings(config: Config, tasks: dict[str, dict[str, Records]], oracles: Sequ
     return lines
 
 
+def _in_config_order(config: Config, source: str, tasks: dict[str, dict[str, Records]]) -> dict:
+    """Tasks in the order of the config's task lists (hopper's three, then halfcheetah's, ...), not in the order
+    their first runs happened to finish; tasks the config does not list come last, as they came."""
+    names = [name for name, task_source in config.tasks if task_source == source]
+    order = {name: index for index, name in enumerate(names)}
+    return dict(sorted(tasks.items(), key=lambda item: order.get(item[0], len(order))))
+
+
 def _group_section(
     config: Config, key: GroupKey, tasks: dict, out_dir: Path, img_dir: Path, options: argparse.Namespace
 ) -> list[str]:
     profile, source, budget_json = key
+    tasks = _in_config_order(config, source, tasks)
     budget = json.loads(budget_json)
     known = profile in config.profiles
     current = budget_json == current_budget_id(config, profile)

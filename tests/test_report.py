@@ -304,6 +304,13 @@ def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data
     assert "on `None` / `None`" in report.left_out_note([bare, old[0]])[0]
 
 
+def test_tasks_are_shown_in_the_configs_order_not_in_the_order_their_runs_finished():
+    records = [_record(task, "bc_all", 0, 1.0) for task in ("walker2d-medium", "hopper-medium", "not-in-config")]
+    records.append(_record("hopper-medium-expert", "bc_all", 0, 1.0))
+    ordered = report._in_config_order(CONFIG, "local", _tasks(records))
+    assert list(ordered) == ["hopper-medium", "hopper-medium-expert", "walker2d-medium", "not-in-config"]
+
+
 def test_tasks_whose_runs_are_on_superseded_data_stay_out_of_findings_and_aggregates():
     """walker2d-medium-expert on -v0 (lost and remade as -v1, which the config names now) is shown in the tables
     but must not move the aggregates and statements of the current benchmark."""
