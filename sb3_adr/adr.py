@@ -120,8 +120,8 @@ class ADR(BaseAlgorithm):
     :param env: a Gymnasium env, an env id, or ``None`` (recovered from the dataset's metadata). It gives the
         spaces and is what callbacks evaluate on; ``learn`` never steps it. Dict observations are flattened
         (``gymnasium.wrappers.FlattenObservation``).
-    :param dataset: D^, the data of unknown quality: a Minari id or a ``MinariDataset``. ``None`` with a known
-        env id uses ``sb3_adr.data.DEFAULT_DATASETS``.
+    :param dataset: D^, the data of unknown quality: a Minari id or a ``MinariDataset`` (a filtered one too: its
+        episodes are saved with the model). ``None`` with a known env id uses ``sb3_adr.data.DEFAULT_DATASETS``.
     :param demonstrations: the expert data, a Minari id or a ``MinariDataset``; D* is its top ``n_demos``
         episodes by return
     :param n_demos: number of demonstration episodes (paper: 5 for Gym-MuJoCo, 1 for Adroit / Kitchen)
@@ -152,7 +152,7 @@ class ADR(BaseAlgorithm):
         bfloat16 autocast (the log-density arithmetic stays float32), faster on CPUs with AVX512-BF16 / AMX and on GPUs
     :param download: download dataset ids that are not local with Minari's mechanism
     :param policy_kwargs: extra policy arguments (``net_arch``, ``activation_fn``)
-    :param tensorboard_log: TensorBoard log directory
+    :param tensorboard_log: TensorBoard log directory (a ``str`` or a path; stored as ``str``)
     :param verbose: 0 silent, 1 info
     :param seed: random seed
     :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
