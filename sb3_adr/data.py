@@ -192,8 +192,9 @@ def flat_observation_space(space: spaces.Space) -> spaces.Box:
 
 
 def data_hash(data: TransitionSet, n_suboptimal: int) -> str:
-    """A digest of D's observations and actions and of where D^ ends (about 0.2 s per 1e6 rows): what the
-    density weights W were computed on, so that W saved with a model is never used for other data."""
+    """A digest of D's observations and actions and of where D^ ends: what the density weights W were computed
+    on, so that W saved with a model is never used for other data (blake2b: 0.3 s for 2e6 rows of 17 + 6 floats,
+    median of 3, on the project's 2-core Intel Xeon machine beside two benchmark jobs, 2026-12-16)."""
     digest = hashlib.blake2b(digest_size=16)
     digest.update(str((data.observations.shape, data.actions.shape, n_suboptimal)).encode())
     for array in (data.observations, data.actions):
