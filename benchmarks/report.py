@@ -145,7 +145,7 @@ def left_out_note(left_out: Records) -> list[str]:
         for (task, dataset, demos, n_demos, fingerprint), n in sorted(counts.items())
     ]
     return [
-        f"- **Left out**: {len(left_out)} runs on other data than their task's latest runs ({'; '.join(parts)}): "
+        f"- **Left out**: {len(left_out)} runs on other data than their task's rows show ({'; '.join(parts)}): "
         "the task was run since on other datasets (new ids, or a dataset remade under the same id; see "
         "docs/datasets.md), and a table row never mixes two datasets. The records stay in runs.jsonl."
     ]

@@ -281,7 +281,7 @@ def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data
     assert [(r["seed"], r["dataset"]) for r in left_out] == [(0, old[0]["dataset"]), (2, old[1]["dataset"])]
     (note,) = report.left_out_note(left_out)
     assert (
-        "2 runs on other data than their task's latest runs (walker2d-medium-expert: 2 on "
+        "2 runs on other data than their task's rows show (walker2d-medium-expert: 2 on "
         "`local/walker2d/medium-expert-v0` / `local/walker2d/expert-v0` (D* = 5 episodes)" in note
     )
     # An old-data record written after the new run of its key (a job started before the config moved on) is an
