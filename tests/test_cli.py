@@ -247,6 +247,71 @@ def test_exported_actors_remake_the_rolled_out_datasets_exactly(tiny_run, tmp_pa
         assert dataset_fingerprint(f"bundle/hopper/{kind}-v0") == dataset_fingerprint(f"full/hopper/{kind}-v0")
 
 
+def test_datasets_make_refuses_a_run_of_another_env_before_any_rollout(tiny_run, tmp_path, capsys):
+    """HalfCheetah-v5 and Walker2d-v5 have the same shapes: the run's recorded env must be compared, or a run of
+    one would make datasets of the other without an error."""
+    argv = ["datasets", "make", "Walker2d-v5", "--size", "300", "--ref-episodes", "2", "--no-progress"]
+    assert main([*argv, "--from", str(tiny_run)]) == 2
+    assert "is a behaviour run of Hopper-v5, not Walker2d-v5" in capsys.readouterr().err
+    unnamed = tmp_path / "some-run"  # no state.json, no env-like name: the actors' shapes are checked instead
+    shutil.copytree(tiny_run, unnamed)
+    (unnamed / "state.json").unlink()
+    assert main([*argv, "--from", str(unnamed)]) == 2
+    assert "takes 11 observations and gives 3 actions, but Walker2d-v5 has 17 and 6" in capsys.readouterr().err
+
+
+def test_medium_replay_without_replay_rows_fails_before_the_rollouts(tiny_run, tmp_path, monkeypatch, capsys):
+    import sb3_adr.datasets.make as make
+
+    bundle = tmp_path / "Hopper-v5"  # checkpoints.jsonl and actors only, as benchmarks/behavior/ holds
+    bundle.mkdir()
+    shutil.copy(tiny_run / "checkpoints.jsonl", bundle)
+    monkeypatch.setattr(make, "collect_episodes", lambda *a, **k: pytest.fail("rolled out before refusing"))
+    argv = ["datasets", "make", "Hopper-v5", "--from", str(bundle), "--size", "300", "--no-progress"]
+    assert main(argv) == 2
+    error = capsys.readouterr().err
+    assert "hold no replay rows" in error and "--only random,medium,expert,medium-expert" in error
+
+
+def test_a_kind_named_twice_is_made_once(tiny_run):
+    argv = ["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--size", "300", "--ref-episodes", "2"]
+    assert main([*argv, "--prefix", "twice", "--only", "random,random", "--no-progress"]) == 0
+
+
+def test_a_finished_run_is_left_byte_for_byte_as_it_is(tiny_run, tmp_path, capsys):
+    """Running a finished run's command again (a script, a Makefile) must not touch it: resuming would rewrite the
+    last replay chunk, which can change a later medium-replay."""
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    before = {path.name: path.read_bytes() for path in run.iterdir()}
+    argv = ["behavior", "train", "Hopper-v5", "--steps", "400", "--checkpoint-every", "200", "--out", str(run)]
+    assert main([*argv, "--eval-episodes", "2", "--no-progress"]) == 0
+    assert "nothing to do" in capsys.readouterr().err
+    assert {path.name: path.read_bytes() for path in run.iterdir()} == before
+
+
+@pytest.mark.parametrize(
+    "option, value, shown", [("--seed", "1", "--seed 0"), ("--eval-episodes", "3", "--eval-episodes 2")]
+)
+def test_going_on_with_a_run_under_other_settings_is_refused(tiny_run, tmp_path, capsys, option, value, shown):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    argv = ["behavior", "train", "Hopper-v5", "--steps", "600", "--checkpoint-every", "200", "--out", str(run)]
+    settings = {"--eval-episodes": "2", option: value}
+    assert main([*argv, *[item for pair in settings.items() for item in pair], "--no-progress"]) == 2
+    assert f"pass {shown} to go on with it" in capsys.readouterr().err
+    assert len(read_checkpoints(run)) == 2
+
+
+def test_a_half_written_first_checkpoint_line_does_not_break_the_run(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoints.jsonl").write_text('{"steps": 100, "mean_ret')  # a kill during the first append
+    argv = ["behavior", "train", "Hopper-v5", "--steps", "100", "--checkpoint-every", "100", "--out", str(run)]
+    assert main([*argv, "--eval-episodes", "1", "--no-progress"]) == 0
+    assert [record["steps"] for record in read_checkpoints(run)] == [100]
+
+
 def test_datasets_make_rejects_unknown_kinds(tiny_run):
     with pytest.raises(SystemExit, match="unknown dataset kind"):
         main(["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--only", "medium,bogus"])

@@ -40,6 +40,19 @@ def test_choose_checkpoints_best_and_nearest_fraction():
         choose_checkpoints([])
 
 
+def test_medium_is_a_checkpoint_before_the_expert():
+    """D4RL's medium policy is one stopped early: a dip after the best checkpoint (here 900 at step 6, nearer 1/3
+    of 3000 than step 2's 600) must not become medium, or medium-replay would hold the expert phase."""
+    records = [
+        {"steps": s, "mean_return": r} for s, r in [(1, 300.0), (2, 600.0), (3, 1500.0), (4, 3000.0), (6, 900.0)]
+    ]
+    medium, expert = choose_checkpoints(records, 1 / 3)
+    assert expert["steps"] == 4 and medium["steps"] == 2
+    with pytest.warns(UserWarning, match="medium is the expert too"):
+        medium, expert = choose_checkpoints([{"steps": 5, "mean_return": 10.0}, {"steps": 9, "mean_return": 2.0}])
+    assert medium is expert and expert["steps"] == 5
+
+
 def _replay(dones, timeouts):
     n = len(dones)
     obs = np.arange(n + 1, dtype=np.float32)[:, None].repeat(2, axis=1)

@@ -137,7 +137,12 @@ def load_replay(run_dir: str | Path, end: int) -> dict[str, np.ndarray]:
                 pieces[key].append(np.asarray(data[key][:stop], dtype=np.float32))
         position = chunk.start + stop
     if position < end:
-        raise ValueError(f"Replay chunks of {run_dir} cover rows 0..{position - 1}, but {end} rows were asked for")
+        held = f"rows 0..{position - 1}" if position else "no replay rows"
+        raise ValueError(
+            f"The replay chunks of {run_dir} hold {held}, but {end} rows were asked for: medium-replay needs the "
+            "folder of the `behavior train` run (exported actors carry no replay rows); the other kinds are made "
+            "with --only random,medium,expert,medium-expert"
+        )
     return {key: np.concatenate(values) for key, values in pieces.items()}
 
 
@@ -155,7 +160,10 @@ def replay_end_of(run_dir: str | Path, record: dict[str, Any]) -> int:
         return int(record["replay_end"])
     ends = [chunk.end for chunk in list_replay_chunks(run_dir) if chunk.end <= int(record["steps"])]
     if not ends:
-        raise ValueError(f"No replay chunk of {run_dir} ends at or before step {record['steps']}")
+        raise ValueError(
+            f"No replay chunk of {run_dir} ends at or before step {record['steps']}: medium-replay needs the folder "
+            "of the `behavior train` run; the other kinds are made with --only random,medium,expert,medium-expert"
+        )
     return max(ends)
 
 
@@ -397,13 +405,42 @@ def _truncate_last_episode(model: SAC, run_dir: Path, replay_end: int) -> None:
             _save_chunk(chunk.path, arrays)
 
 
-def _resume(run_dir: Path, env_id: str, seed: int, env: Any) -> tuple[SAC, dict[str, Any]] | None:
+def _check_same_run(run_dir: Path, state: dict[str, Any], env_id: str, settings: dict[str, int]) -> None:
+    """Refuse to go on with a run under other settings: its checkpoints would be measured and spaced otherwise
+    (``choose_checkpoints`` compares their returns) and ``state.json`` would claim settings the run no longer has."""
+    if state.get("env_id") != env_id:
+        raise ValueError(f"{run_dir} is a run of {state.get('env_id')!r}, not {env_id!r}; pass another --out folder")
+    for name, value in settings.items():
+        if name in state and int(state[name]) != int(value):
+            option = "--" + name.replace("_", "-")
+            raise ValueError(
+                f"{run_dir} is a run with {option} {state[name]}, not {value}: pass {option} {state[name]} to go "
+                "on with it, or another --out folder for a new run"
+            )
+
+
+def _finished(run_dir: Path, env_id: str, steps: int, settings: dict[str, int]) -> list[dict[str, Any]] | None:
+    """The records of a run that already reached ``steps`` (checked to be this run), else ``None``: a finished run
+    is left exactly as it is (resuming would rewrite its last replay chunk)."""
+    if not (run_dir / CHECKPOINTS_FILE).exists() or not (run_dir / STATE_FILE).exists():
+        return None
+    records = read_checkpoints(run_dir)
+    if not records or int(records[-1]["steps"]) < steps:
+        return None
+    _check_same_run(run_dir, json.loads((run_dir / STATE_FILE).read_text()), env_id, settings)
+    return records
+
+
+def _resume(
+    run_dir: Path, env_id: str, seed: int, env: Any, settings: dict[str, int]
+) -> tuple[SAC, dict[str, Any]] | None:
     """Load the latest checkpoint of ``run_dir`` (model + replay buffer), or return None for a fresh run."""
     state_path = run_dir / STATE_FILE
     if not (run_dir / CHECKPOINTS_FILE).exists():
         return None
     records = read_checkpoints(run_dir)
-    if not records:
+    if not records:  # at most a half-written first line (a kill mid-write): start afresh, without it
+        (run_dir / CHECKPOINTS_FILE).unlink()
         return None
     if not state_path.exists() or not (run_dir / REPLAY_BUFFER_FILE).exists():
         raise FileExistsError(
@@ -411,8 +448,7 @@ def _resume(run_dir: Path, env_id: str, seed: int, env: Any) -> tuple[SAC, dict[
             "(a run not made by `sb3-adr behavior train`?); pass another --out folder"
         )
     state = json.loads(state_path.read_text())
-    if state.get("env_id") != env_id:
-        raise ValueError(f"{run_dir} is a run of {state.get('env_id')!r}, not {env_id!r}; pass another --out folder")
+    _check_same_run(run_dir, state, env_id, settings)
     last = records[-1]
     steps, replay_end = int(last["steps"]), int(last["replay_end"])
     _rewrite_checkpoints(run_dir, records)  # drops a half-written trailing line
@@ -465,9 +501,15 @@ def train_behavior(
     if steps < 1 or checkpoint_every < 1:
         raise ValueError(f"--steps ({steps}) and --checkpoint-every ({checkpoint_every}) must be positive")
     run_dir = Path(out)
+    settings = {"seed": seed, "checkpoint_every": checkpoint_every, "eval_episodes": eval_episodes}
+    finished = _finished(run_dir, env_id, steps, settings)
+    if finished is not None:
+        done = int(finished[-1]["steps"])
+        print(f"{run_dir}: already trained for {done} >= {steps} steps; nothing to do", file=sys.stderr)
+        return finished
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_env(env_id)
-    resumed = _resume(run_dir, env_id, seed, env)
+    resumed = _resume(run_dir, env_id, seed, env, settings)
     if resumed is None:
         model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=verbose, **(sac_kwargs or {}))
         state = _new_state(env_id, seed, checkpoint_every, eval_episodes)
@@ -563,8 +605,28 @@ def _record_of_zip(zip_path: Path) -> dict[str, Any] | None:
 
 
 def _env_id_from_record(zip_path: Path) -> str | None:
-    state = zip_path.parent / STATE_FILE
+    return run_env_id(zip_path.parent)
+
+
+def run_env_id(run_dir: str | Path) -> str | None:
+    """The env a behaviour run was trained on, as the folder records it: ``state.json`` (``behavior train``), an
+    exported actor's ``.json`` note, or (the shared layout) the folder's name; ``None`` when nothing says."""
+    run_dir = Path(run_dir)
+    state = run_dir / STATE_FILE
     if state.exists():
         return json.loads(state.read_text()).get("env_id")
-    # The shared layout names the folder after the env id.
-    return zip_path.parent.name if re.match(r"^\w+-v\d+$", zip_path.parent.name) else None
+    for note in sorted(run_dir.glob("actor_*.json")):
+        env_id = json.loads(note.read_text()).get("env_id")
+        if env_id:
+            return env_id
+    return run_dir.name if re.match(r"^\w+-v\d+$", run_dir.name) else None
+
+
+def replay_rows(run_dir: str | Path) -> int:
+    """How many replay rows the chunks of a run hold from row 0 on, without a gap (0 for a folder without any)."""
+    position = 0
+    for chunk in list_replay_chunks(run_dir):
+        if chunk.start != position:
+            break
+        position = chunk.end
+    return position

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import re
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,10 +27,18 @@ import numpy as np
 import torch as th
 from minari.data_collector import EpisodeBuffer
 
-from sb3_adr.datasets.behavior import checkpoint_path, load_replay, read_checkpoints, replay_end_of
+from sb3_adr.datasets.behavior import (
+    checkpoint_path,
+    load_replay,
+    read_checkpoints,
+    replay_end_of,
+    replay_rows,
+    run_env_id,
+)
 from sb3_adr.datasets.embedded import SquashedGaussianActor
 from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, require_episodes
 from sb3_adr.datasets.writer import dataset_exists, validate_dataset_id, write_dataset
+from sb3_adr.envs import make_env
 
 DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 # Offsets of the reset seeds, so that no two rollouts (or the reference-score episodes) share initial states.
@@ -92,7 +101,17 @@ def choose_checkpoints(
         raise ValueError("No checkpoints recorded: train a behaviour policy first (`sb3-adr behavior train`)")
     expert = max(records, key=lambda record: (float(record["mean_return"]), int(record["steps"])))
     target = medium_fraction * float(expert["mean_return"])
-    medium = min(records, key=lambda record: (abs(float(record["mean_return"]) - target), int(record["steps"])))
+    # D4RL's medium policy is one stopped early: a later checkpoint (a dip after the best) would put the expert
+    # phase into medium-replay, which holds the replay rows up to the medium checkpoint.
+    earlier = [record for record in records if int(record["steps"]) < int(expert["steps"])]
+    if not earlier:
+        warnings.warn(
+            f"The expert checkpoint sac_{expert['steps']} is the run's first: medium is the expert too (train "
+            "longer, with more checkpoints, for a medium policy of its own)",
+            stacklevel=2,
+        )
+        return expert, expert
+    medium = min(earlier, key=lambda record: (abs(float(record["mean_return"]) - target), int(record["steps"])))
     return medium, expert
 
 
@@ -241,20 +260,26 @@ def make_datasets(
     :param version: the ``-vN`` of the ids: a new one for datasets from another behaviour run (``dataset_ids``)
     :return: ``{kind: dataset_id}`` of the datasets made
     """
-    kinds = list(DATASET_KINDS if only is None else only)
+    kinds = list(dict.fromkeys(DATASET_KINDS if only is None else only))  # each kind once
     unknown = sorted(set(kinds) - set(DATASET_KINDS))
     if unknown or not kinds:
         raise ValueError(f"Unknown dataset kind(s) {unknown or kinds}; choose from {', '.join(DATASET_KINDS)}")
     if not 0.0 < medium_fraction < 1.0:
         raise ValueError(f"medium_fraction must be strictly between 0 and 1, got {medium_fraction}")
     run_dir = Path(from_dir)
+    _refuse_another_env(run_dir, env_id)
     records = read_checkpoints(run_dir)
     medium, expert = choose_checkpoints(records, medium_fraction)
     ids = dataset_ids(env_id, prefix, kinds, version)
     _refuse_existing(ids, force)
+    replay_end = replay_end_of(run_dir, medium) if "medium-replay" in kinds else None
+    if replay_end is not None and replay_rows(run_dir) < replay_end:  # before hours of rollouts, not after
+        load_replay(run_dir, replay_end)  # raises, saying which rows there are and what to pass
     start = time.time()
     th.manual_seed(seed)
     actors = {"medium": load_actor(run_dir, medium), "expert": load_actor(run_dir, expert)}
+    for kind, actor in actors.items():
+        _refuse_actor_of_other_spaces(actor, env_id, f"the {kind} checkpoint of {run_dir}")
     ref_min = float(np.mean(_rollout_returns(env_id, None, ref_episodes, seed, "ref-random", progress)))
     expert_policy = actors["expert"].as_policy(deterministic=False, seed=seed + 2)
     ref_max = float(np.mean(_rollout_returns(env_id, expert_policy, ref_episodes, seed, "ref-expert", progress)))
@@ -270,7 +295,7 @@ def make_datasets(
         "ref_min": ref_min,
         "ref_max": ref_max,
         "ref_episodes": ref_episodes,
-        "replay_end": replay_end_of(run_dir, medium) if "medium-replay" in kinds else None,
+        "replay_end": replay_end,
     }
     episodes = _episodes_for(kinds, env_id, run_dir, actors, context, progress)
     for kind in kinds:
@@ -289,6 +314,31 @@ def make_datasets(
     if progress:
         print(f"made {', '.join(ids.values())} in {time.time() - start:.0f} s")
     return ids
+
+
+def _refuse_another_env(run_dir: Path, env_id: str) -> None:
+    """A run of another env with the same shapes (HalfCheetah-v5 and Walker2d-v5: 17 / 6) would roll out and
+    write datasets without any error: compare the env the folder records with ENV_ID first."""
+    recorded = run_env_id(run_dir)
+    if recorded is not None and recorded != env_id:
+        raise ValueError(
+            f"{run_dir} is a behaviour run of {recorded}, not {env_id}: pass {recorded} as ENV_ID, or the run "
+            f"folder of {env_id} as --from"
+        )
+
+
+def _refuse_actor_of_other_spaces(actor: SquashedGaussianActor, env_id: str, what: str) -> None:
+    env = make_env(env_id)
+    obs_space, action_space = env.observation_space, env.action_space
+    env.close()
+    obs_dim = actor.latent_pi[0].in_features if len(actor.latent_pi) else actor.mu.in_features
+    shapes = (obs_dim, actor.mu.out_features)
+    wanted = (int(np.prod(obs_space.shape)), int(np.prod(action_space.shape)))
+    if shapes != wanted:
+        raise ValueError(
+            f"{what} takes {shapes[0]} observations and gives {shapes[1]} actions, but {env_id} has {wanted[0]} and "
+            f"{wanted[1]}: it is a policy of another env; pass the run folder of {env_id} as --from"
+        )
 
 
 def _rollout_returns(env_id: str, policy: Any, episodes: int, seed: int, what: str, progress: bool) -> np.ndarray:
