@@ -293,7 +293,13 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
         + ", ".join(f"{x} {name}" for name, _, x in per_env.values())
         + ")",
     )
-    synthetic.add_argument("--ref-episodes", type=_positive_int, default=10, help="episodes behind the ref scores")
+    synthetic.add_argument(
+        "--ref-episodes",
+        type=_positive_int,
+        default=10,
+        help="episodes behind the random and scripted returns written into the description (the reference scores "
+        "are D4RL's fixed ones)",
+    )
     _add_common_make_args(synthetic, "synthetic")
     synthetic.set_defaults(func=_cmd_datasets_synthetic)
 

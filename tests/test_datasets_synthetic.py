@@ -47,3 +47,14 @@ def test_synthetic_door_records_success_and_beats_random():
 def test_synthetic_refuses_unknown_envs():
     with pytest.raises(ValueError, match="Hopper-v5"):
         make_synthetic_datasets("Hopper-v5")
+
+
+def test_synthetic_refuses_existing_ids_before_writing_any_and_a_negative_noise():
+    """With one of the three ids there already, writing the others first would leave a family made with two
+    settings: nothing is written."""
+    make_synthetic_datasets("AdroitHandDoor-v1", episodes=1, ref_episodes=1, kinds=("noisy",))
+    with pytest.raises(FileExistsError, match="synthetic/door/noisy-v0 already exist"):
+        make_synthetic_datasets("AdroitHandDoor-v1", episodes=1, ref_episodes=1)
+    assert [d for d in minari.list_local_datasets() if d.startswith("synthetic/door")] == ["synthetic/door/noisy-v0"]
+    with pytest.raises(ValueError, match=r"--noise \(noise\) must be >= 0"):
+        make_synthetic_datasets("AdroitHandDoor-v1", noise=-1.0, prefix="other")

@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, make_env
-from sb3_adr.datasets.writer import write_dataset
+from sb3_adr.datasets.writer import dataset_exists, write_dataset
 
 KITCHEN_TASKS = ["microwave", "kettle", "light switch", "slide cabinet"]
 SYNTHETIC_KINDS = ("scripted", "noisy", "random")
@@ -249,8 +249,16 @@ def make_synthetic_datasets(
         raise ValueError(f"Unknown synthetic dataset kind(s) {unknown}; choose from {', '.join(SYNTHETIC_KINDS)}")
     episodes = int(episodes or config["episodes"])
     noise = float(config["noise"] if noise is None else noise)
-    env = make_env(env_id, **config["env_kwargs"])
+    if noise < 0:
+        raise ValueError(f"--noise (noise) must be >= 0 (a standard deviation), got {noise}")
     ids = {kind: f"{prefix.strip('/')}/{config['name']}/{kind}-v0" for kind in kinds}
+    existing = [dataset_id for dataset_id in ids.values() if dataset_exists(dataset_id)]
+    if existing and not force:  # before writing any: a family half old, half new would mix two settings
+        raise FileExistsError(
+            f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
+            "or use --prefix"
+        )
+    env = make_env(env_id, **config["env_kwargs"])
     ref_min, ref_max = D4RL_REF_SCORES[config["name"]]
     ref = {
         "min": ref_min,
@@ -305,7 +313,6 @@ def make_target_reach_datasets(prefix: str = TARGET_REACH_PREFIX, force: bool = 
 
     :return: (dataset id, demonstrations id)
     """
-    from sb3_adr.datasets.writer import dataset_exists
     from sb3_adr.envs import TARGET_REACH_ID, TargetReachEnv
 
     mixed, expert = f"{prefix}/mixed-v0", f"{prefix}/expert-v0"
