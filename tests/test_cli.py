@@ -334,3 +334,10 @@ def test_export_actor_writes_plain_tensors_and_a_note(tiny_run, tmp_path):
     note = json.loads(out.with_suffix(".json").read_text())
     assert note["env_id"] == "Hopper-v5" and note["recorded"]["steps"] == 400
     assert note["command"].startswith("sb3-adr behavior export-actor")
+
+
+def test_behavior_train_on_spaces_sac_cannot_handle_says_so_and_makes_no_folder(tmp_path, capsys):
+    out = tmp_path / "CartPole-v1"
+    assert main(["behavior", "train", "CartPole-v1", "--steps", "10", "--out", str(out), "--no-progress"]) == 2
+    assert "SB3 SAC cannot train on CartPole-v1: it has Discrete actions" in capsys.readouterr().err
+    assert not out.exists()

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import save_to_pkl
@@ -507,8 +508,16 @@ def train_behavior(
         done = int(finished[-1]["steps"])
         print(f"{run_dir}: already trained for {done} >= {steps} steps; nothing to do", file=sys.stderr)
         return finished
-    run_dir.mkdir(parents=True, exist_ok=True)
     env = make_env(env_id)
+    refused = [
+        f"{type(space).__name__} {what}"
+        for what, space in (("observations", env.observation_space), ("actions", env.action_space))
+        if not isinstance(space, spaces.Box)
+    ]
+    if refused:  # SAC's own assertion would come as a traceback, after the run folder was made
+        env.close()
+        raise ValueError(f"SB3 SAC cannot train on {env_id}: it has {' and '.join(refused)}, SAC needs Box ones")
+    run_dir.mkdir(parents=True, exist_ok=True)
     resumed = _resume(run_dir, env_id, seed, env, settings)
     if resumed is None:
         model = SAC("MlpPolicy", env, seed=seed, device="cpu", verbose=verbose, **(sac_kwargs or {}))
