@@ -77,3 +77,17 @@ def test_example_runs_as_written(name, indices, local_ids, tmp_path, monkeypatch
     models = [v for v in namespace.values() if isinstance(v, ADR)]
     models += [m for v in namespace.values() if isinstance(v, list) for m in v if isinstance(m, ADR)]
     assert models and all(model.num_timesteps == 300 for model in models)  # trained (or loaded) with the budget
+
+
+def test_every_test_the_docs_cite_exists():
+    """reliability.md names the test behind each guarantee: a renamed or deleted test must not leave the claim
+    standing on nothing."""
+    defined = {
+        match.group(1)
+        for path in (ROOT / "tests").glob("test_*.py")
+        for match in re.finditer(r"^def (test_\w+)", path.read_text(), re.MULTILINE)
+    }
+    modules = {path.stem for path in (ROOT / "tests").glob("test_*.py")}
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        cited = set(re.findall(r"\b(test_\w+)\b", path.read_text()))
+        assert not cited - defined - modules, f"{path.relative_to(ROOT)} cites tests that do not exist"
