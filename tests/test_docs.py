@@ -3,7 +3,7 @@
 Each example is taken from the Markdown itself, so an example that drifts from the API fails here. Only the
 budget is shrunk (every number written with ``_`` thousands separators becomes 300, the density estimators train
 for 50 steps) and the remote Minari ids become local ones made on the fly: the embedded Hopper datasets (tiny) and
-conftest's FrankaKitchen dataset.
+conftest's FrankaKitchen dataset. The tests the docs cite as evidence must exist.
 """
 
 from __future__ import annotations
