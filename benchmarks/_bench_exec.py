@@ -193,7 +193,11 @@ def run_plan(
 
     With ``stack``, the seeds of one (task, algorithm) train together as one batched model (``RunGroup``).
     """
-    done_density = {job.key for job in plan.density_jobs if job.path.exists()}
+    from _bench_worker import density_is_current  # reads the data's fingerprints: only where runs are planned
+
+    # Only estimators saved whole, for this data and these settings, count as done; others are (re)trained, and
+    # train_density sets the old files aside.
+    done_density = {job.key for job in plan.density_jobs if density_is_current(job)}
     queue, waiting = _initial_queue(plan, done_density, stack)
     in_flight: dict[Future, DensityJob | RunJob | RunGroup] = {}
     outcome = Outcome()

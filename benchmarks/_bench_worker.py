@@ -156,11 +156,20 @@ def _new_model(job: RunJob | DensityJob, dataset, demonstrations, env, objective
 
 
 # ------------------------------------------------------------------------------------------------ density
+def density_is_current(job: DensityJob) -> bool:
+    """Whether ``job``'s estimators, W and info are all saved (the info is written last: a kill while W was being
+    computed leaves none), for the task's data as it is now and the profile's density settings."""
+    info_path = job.path.with_suffix(".json")
+    if not (job.path.exists() and info_path.exists() and _weights_path(job).exists()):
+        return False
+    return _trained_on_this_data(job, json.loads(info_path.read_text()))
+
+
 def train_density(job: DensityJob) -> dict[str, Any]:
     """Train (or find already trained) the estimators of ``job`` and save them for ``density_from=``."""
     info_path = job.path.with_suffix(".json")
     info = json.loads(info_path.read_text()) if job.path.exists() and info_path.exists() else {}
-    if job.path.exists() and _trained_on_this_data(job, info):
+    if density_is_current(job):
         return {"path": str(job.path), "wall_s": info.get("wall_s"), "reused": True}
     log = _RunLog(job.out_dir, f"density__{job.key}")
     try:
@@ -181,6 +190,7 @@ def train_density(job: DensityJob) -> dict[str, Any]:
             "wall_s": wall_s,
             "weights_wall_s": time.time() - weights_start,
             "density_steps": job.profile.density_steps,
+            "density_settings": _density_settings(job),
             "ids": _data_ids(job.task),
             **_fingerprints(dataset, demonstrations),
         }
@@ -197,10 +207,32 @@ def _data_ids(task: Task) -> list:
     return [task.dataset, task.demonstrations, task.n_demos]
 
 
+def _density_settings(job: DensityJob) -> dict[str, Any]:
+    """The profile's settings that shape the estimators and W (the density key names task, lambda and seed)."""
+    profile = job.profile
+    return json.loads(
+        json.dumps(
+            {
+                "density_estimator": profile.density_estimator,
+                "density_steps": profile.density_steps,
+                "density_learning_rate": profile.density_learning_rate,
+                "density_batch_size": profile.density_batch_size,
+                "density_kwargs": dict(profile.density_kwargs),
+                "n_importance_samples": profile.n_importance_samples,
+            }
+        )
+    )
+
+
 def _trained_on_this_data(job: DensityJob, info: dict[str, Any]) -> bool:
-    """Whether saved estimators were trained on the task's data as it is now: same ids and same fingerprints (a
-    file that does not say, or a dataset remade under the same id, is not reused)."""
+    """Whether saved estimators were trained on the task's data as it is now, with the profile's density settings:
+    same ids, same fingerprints, same settings (a file that does not say, a dataset remade under the same id, or
+    an edited budget, is not reused; files written before the settings were stored are compared on
+    ``density_steps``)."""
     if info.get("ids") != _data_ids(job.task) or "dataset_fingerprint" not in info:
+        return False
+    settings, saved = _density_settings(job), info.get("density_settings")
+    if saved != settings if saved is not None else info.get("density_steps") != settings["density_steps"]:
         return False
     now = _fingerprints(*_datasets(job.task))
     return all(info.get(key) == value for key, value in now.items())

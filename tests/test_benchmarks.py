@@ -272,6 +272,30 @@ def test_estimators_of_other_data_are_set_aside_not_reused(bench, tmp_path):
     assert json.loads(job.path.with_suffix(".json").read_text())["ids"][0] == "tiny/hopper/expert-v0"
 
 
+def test_only_estimators_saved_whole_for_this_data_and_budget_count_as_done(bench, tmp_path):
+    """The driver must not take an existing .pt for done: estimators of an edited density budget, or saved by a
+    job killed while W was computed (no W, no info), are trained again."""
+    import dataclasses
+
+    plan = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path)
+    (job,) = plan.density_jobs
+    assert not _bench_worker.density_is_current(job)
+    _bench_worker.train_density(job)
+    assert _bench_worker.density_is_current(job)
+    edited = dataclasses.replace(job.profile, density_steps=job.profile.density_steps + 1)
+    assert not _bench_worker.density_is_current(dataclasses.replace(job, profile=edited))
+    _bench_worker._weights_path(job).unlink()  # a kill while W was being computed
+    assert not _bench_worker.density_is_current(job)
+    submitted = []
+
+    def execute(job):
+        submitted.append(job.key)
+        return _fake_execute(set())(job)
+
+    _bench_exec.run_plan(plan, _bench_exec.InlineExecutor(execute), on_record=lambda record: None)
+    assert submitted == [job.key, plan.runs[0].key]
+
+
 def test_estimators_checkpoints_and_outputs_of_data_remade_under_the_same_id_are_not_reused(bench, tmp_path):
     """A dataset remade under its id (same sizes, one action changed): the estimators are trained anew, a
     checkpoint made on the old data is refused, and a rerun keeps the earlier run's action sample."""
