@@ -519,5 +519,6 @@ def select_plan(
     skipped = {
         task.name: f"unavailable with --source {source}: {task.unavailable}" for task in selected if task.unavailable
     }
-    plan = make_plan(available, chosen, list(profile.seeds) if seeds is None else seeds, profile, out_dir, command)
+    seeds = list(dict.fromkeys(profile.seeds if seeds is None else seeds))  # `--seeds 0 0` runs seed 0 once
+    plan = make_plan(available, chosen, seeds, profile, out_dir, command)
     return plan, skipped, source

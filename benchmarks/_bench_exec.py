@@ -13,6 +13,7 @@ import os
 import sys
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ class InlineExecutor:
             future.set_exception(error)
         return future
 
-    def shutdown(self) -> None:
+    def shutdown(self, interrupted: bool = False) -> None:
         pass
 
 
@@ -64,8 +65,13 @@ class PoolExecutor:
     def submit(self, job: DensityJob | RunJob | RunGroup) -> Future:
         return self.pool.submit(self.execute, job)
 
-    def shutdown(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+    def shutdown(self, interrupted: bool = False) -> None:
+        """Wait for the running jobs; when interrupted (Ctrl-C, SIGTERM), stop the workers instead: they would
+        go on training and writing checkpoints (each run resumes from its last one)."""
+        if interrupted:
+            for process in list(getattr(self.pool, "_processes", {}).values()):
+                process.terminate()
+        self.pool.shutdown(wait=not interrupted, cancel_futures=True)
 
 
 class RayExecutor:
@@ -93,14 +99,14 @@ class RayExecutor:
             if address:
                 ray.init(address=address, **kwargs)
             else:
-                ray.init(num_cpus=jobs or 1, **kwargs)
+                ray.init(num_cpus=jobs, **kwargs)  # None: all the machine's CPUs, as --help says
         self.slots = jobs or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.remote = ray.remote(num_cpus=1, max_retries=0)(execute)
 
     def submit(self, job: DensityJob | RunJob | RunGroup) -> Future:
         return self.remote.remote(job).future()
 
-    def shutdown(self) -> None:
+    def shutdown(self, interrupted: bool = False) -> None:
         if self._started:
             self.ray.shutdown()
 
@@ -153,6 +159,19 @@ def _initial_queue(plan: Plan, done_density: set[str], stack: bool) -> tuple[lis
                 queued_density.add(key)
         waiting.append((unit, set(pending)))
     return queue, waiting
+
+
+def _fail_unstarted(queue: list, waiting: list[tuple[RunJob | RunGroup, set]], fail: Callable) -> None:
+    message = (
+        "not started: the process pool broke (a worker died, e.g. killed for memory); run the same command "
+        "again to resume"
+    )
+    units = [*queue, *(unit for unit, _ in waiting)]
+    for unit in units:
+        for job in unit.runs if isinstance(unit, RunGroup) else [unit]:
+            fail(job, message)
+    queue.clear()
+    waiting.clear()
 
 
 def _release(waiting: list[tuple[RunJob | RunGroup, set]], done_key: str | None) -> list[RunJob | RunGroup]:
@@ -210,7 +229,14 @@ def run_plan(
     while queue or in_flight:
         while queue and len(in_flight) < executor.slots:
             job = queue.pop(0)
-            in_flight[executor.submit(job)] = job
+            try:
+                in_flight[executor.submit(job)] = job
+            except BrokenProcessPool:  # a worker died (out of memory?): no job can start any more
+                queue.insert(0, job)
+                break
+        if not in_flight:  # the pool broke: what is left is not run, and said so (a rerun resumes it)
+            _fail_unstarted(queue, waiting, fail)
+            break
         finished, _ = wait(list(in_flight), return_when=FIRST_COMPLETED)
         for future in finished:
             job = in_flight.pop(future)

@@ -136,6 +136,12 @@ def run_oracle(
     _check_settings(folder, job)
     data_path = folder / "data.npz"
     if not _export_is_current(data_path, dataset, demonstrations, job.task.n_demos):
+        if (folder / "state.json").exists():  # d3rlpy would resume a model trained on the old data
+            raise RuntimeError(
+                f"{folder} holds a checkpoint trained on other data than {job.task.dataset} / "
+                f"{job.task.demonstrations} hold now (remade since): delete that folder to restart the run on the "
+                "new data, or use another --out."
+            )
         rows = export_transitions(dataset, demonstrations, job.task.n_demos, data_path)
         log.info("wrote D with rewards (%d transitions) to %s", rows, data_path)
     np.savez(folder / "expert_states.npz", observations=expert_states)
@@ -161,12 +167,18 @@ def run_oracle(
     log_path = log.folder / "oracle.log"
     log.info("running %s %s --spec %s (output: %s)", oracle_python(), ORACLE_SCRIPT.name, spec_path, log_path)
     with open(log_path, "a") as out:
-        process = subprocess.run(
+        process = subprocess.Popen(
             [str(oracle_python()), str(ORACLE_SCRIPT), "--spec", str(spec_path)], stdout=out, stderr=subprocess.STDOUT
         )
-    if process.returncode != 0:
+        try:
+            returncode = process.wait()
+        finally:  # interrupted (Ctrl-C, or run_all's SIGTERM): the child must not go on writing checkpoints
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    if returncode != 0:
         tail = "".join(log_path.read_text(errors="replace").splitlines(keepends=True)[-15:])
-        raise RuntimeError(f"the oracle run exited with status {process.returncode}; last lines of {log_path}:\n{tail}")
+        raise RuntimeError(f"the oracle run exited with status {returncode}; last lines of {log_path}:\n{tail}")
     state = json.loads((folder / "state.json").read_text())
     if len(state["evaluations"]) < job.profile.updates // job.profile.eval_every:
         return None

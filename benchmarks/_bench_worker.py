@@ -509,7 +509,7 @@ def train_group(group: RunGroup) -> list[dict[str, Any]]:
     try:
         return _train_group(group, logs)
     finally:
-        for log in logs:
+        for log in reversed(logs):  # each restores the warnings hook it replaced: undo them last-in, first-out
             log.close()
 
 

@@ -23,7 +23,9 @@ import argparse
 import os
 import shlex
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -284,14 +286,16 @@ def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[
         density_done[0] += 1
         bar.set_postfix_str(f"density {density_done[0]}/{len(plan.density_jobs)}")
 
+    interrupted = False
     try:
         outcome = run_plan(plan, executor, on_record, on_failure, on_density, stack=args.stack_seeds)
     except KeyboardInterrupt:
+        interrupted = True
         bar.close()
         print(interrupt_message(), file=sys.stderr)
         raise
     finally:
-        executor.shutdown()
+        executor.shutdown(interrupted=interrupted)
     bar.close()
     for key, message in outcome.unstacked.items():
         print(
@@ -309,8 +313,27 @@ def write_summary(runs_path: Path, profile: str, source: str, out_dir: Path, con
     return text
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt  # `kill PID` (a service manager's stop) ends the runs as Ctrl-C does
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if threading.current_thread() is not threading.main_thread():  # signal handlers live in the main thread
+        return _main(argv)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    if args.address is not None and args.backend != "ray":
+        print("run_all.py: error: --address names a Ray cluster: pass --backend ray with it", file=sys.stderr)
+        return 2
+    if args.address is not None:  # workers of an existing cluster resolve relative paths in their own folder
+        args.out = str(Path(args.out).resolve())
     command = _command(argv)
     try:
         config = load_config(args.config_dir, args.suite_file)

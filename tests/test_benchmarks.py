@@ -451,6 +451,29 @@ def test_a_failed_estimator_pair_fails_only_the_runs_that_need_it(bench, tmp_pat
     assert all("diverged" in message for message in outcome.failures.values())
 
 
+def test_a_broken_pool_fails_what_it_cannot_start_instead_of_ending_with_a_traceback(bench, tmp_path):
+    """A worker killed for memory breaks a ProcessPoolExecutor: the batch must end with its failures said (and the
+    summary written by the caller), not with BrokenProcessPool raised out of the scheduling loop."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    plan = _scheduling_plan(bench, tmp_path)
+    inline = _bench_exec.InlineExecutor(_fake_execute(set()))
+    started = []
+
+    class Breaking:
+        slots = 1
+
+        def submit(self, job):
+            if len(started) == 2:
+                raise BrokenProcessPool("A child process terminated abruptly")
+            started.append(job.key)
+            return inline.submit(job)
+
+    outcome = _bench_exec.run_plan(plan, Breaking(), on_record=lambda record: None)
+    assert len(outcome.records) + len(outcome.failures) >= len(plan.runs)
+    assert outcome.failures and all("process pool broke" in m for m in outcome.failures.values())
+
+
 def test_a_failed_seed_group_is_run_seed_by_seed(bench, tmp_path):
     plan = _scheduling_plan(bench, tmp_path)
     bad_run = next(run.key for run in plan.runs if run.seed == 2 and run.algorithm.name == "adr_weighted")
@@ -656,6 +679,63 @@ def test_oracle_export_is_remade_when_its_dataset_changes_and_other_settings_are
     other = _bench_config.RunJob(**{**job.__dict__, "settings_hash": "0" * 12})
     with pytest.raises(RuntimeError, match="other settings"):
         _check_settings(tmp_path, other)
+
+
+def test_an_oracle_checkpoint_trained_on_data_remade_since_is_refused(bench, tmp_path):
+    """d3rlpy would resume the old model on the new export, mixing two datasets in one run's evaluations."""
+    import minari
+    from _bench_oracle import oracle_unavailable, run_oracle
+
+    if oracle_unavailable():
+        pytest.skip(f"no oracle environment: {oracle_unavailable()}")
+    (job,) = _smoke_plan(bench, ["iql_oracle"], [0], tmp_path).runs
+    folder = tmp_path / "checkpoints" / job.key
+    folder.mkdir(parents=True)
+    (folder / "state.json").write_text("{}")  # a run resumed from here trained on an export that is stale now
+    dataset, demonstrations = minari.load_dataset(job.task.dataset), minari.load_dataset(job.task.demonstrations)
+    with pytest.raises(RuntimeError, match="holds a checkpoint trained on other data"):
+        run_oracle(job, dataset, demonstrations, None, (0.0, 1.0), [], np.zeros((1, 11)), log=None)
+
+
+def test_seeds_named_twice_run_once_and_address_needs_the_ray_backend(bench, capsys):
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    plan, _, _ = _bench_config.select_plan(
+        config, "smoke", source="tiny", tasks=["hopper-*"], algorithms=["bc_all"], seeds=[0, 0, 2]
+    )
+    assert [run.seed for run in plan.runs] == [0, 2]
+    assert run_all.main(["--profile", "smoke", "--address", "auto", "--dry-run"]) == 2
+    assert "pass --backend ray with it" in capsys.readouterr().err
+
+
+def test_sigterm_stops_run_all_as_ctrl_c_does(monkeypatch):
+    """`kill PID` of a background run_all must end its runs (each resumes from its checkpoint), not orphan them."""
+    import signal
+
+    before = signal.getsignal(signal.SIGTERM)
+
+    def terminated(argv):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return 0
+
+    monkeypatch.setattr(run_all, "_main", terminated)
+    with pytest.raises(KeyboardInterrupt):
+        run_all.main([])
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_an_interrupted_pool_stops_its_workers_instead_of_waiting_for_them():
+    import time
+
+    executor = _bench_exec.PoolExecutor(time.sleep, 1)
+    future = executor.submit(60)
+    while not executor.pool._processes or not future.running():
+        time.sleep(0.1)
+    workers = list(executor.pool._processes.values())
+    start = time.time()
+    executor.shutdown(interrupted=True)
+    for worker in workers:
+        worker.join(10)
+    assert time.time() - start < 15 and not any(worker.is_alive() for worker in workers)
 
 
 def test_oracle_runs_only_on_their_domains_never_stacked_and_keep_adr_hashes(bench):
