@@ -232,7 +232,9 @@ def _trained_on_this_data(job: DensityJob, info: dict[str, Any]) -> bool:
     if info.get("ids") != _data_ids(job.task) or "dataset_fingerprint" not in info:
         return False
     settings, saved = _density_settings(job), info.get("density_settings")
-    if saved != settings if saved is not None else info.get("density_steps") != settings["density_steps"]:
+    if saved is not None and saved != settings:
+        return False
+    if saved is None and info.get("density_steps") != settings["density_steps"]:
         return False
     now = _fingerprints(*_datasets(job.task))
     return all(info.get(key) == value for key, value in now.items())
