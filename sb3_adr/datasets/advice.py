@@ -168,6 +168,11 @@ def _spaces_sac_refuses(env_id: str) -> str | None:
             env.close()
     except Exception:  # an env that cannot be built here: `datasets make` will say why
         return None
+    return spaces_sac_refuses(observation_space, action_space)
+
+
+def spaces_sac_refuses(observation_space: spaces.Space, action_space: spaces.Space) -> str | None:
+    """``"Dict observations"`` (or the like) for the spaces SB3 SAC cannot train on; ``None`` when it can."""
     refused = [
         f"{type(space).__name__} {what}"
         for what, space in (("observations", observation_space), ("actions", action_space))

@@ -30,12 +30,12 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import save_to_pkl
 from tqdm.auto import tqdm
 
+from sb3_adr.datasets.advice import spaces_sac_refuses
 from sb3_adr.datasets.rollout import evaluate_returns, make_env
 from sb3_adr.serialization import atomic_write
 
@@ -509,14 +509,10 @@ def train_behavior(
         print(f"{run_dir}: already trained for {done} >= {steps} steps; nothing to do", file=sys.stderr)
         return finished
     env = make_env(env_id)
-    refused = [
-        f"{type(space).__name__} {what}"
-        for what, space in (("observations", env.observation_space), ("actions", env.action_space))
-        if not isinstance(space, spaces.Box)
-    ]
+    refused = spaces_sac_refuses(env.observation_space, env.action_space)
     if refused:  # SAC's own assertion would come as a traceback, after the run folder was made
         env.close()
-        raise ValueError(f"SB3 SAC cannot train on {env_id}: it has {' and '.join(refused)}, SAC needs Box ones")
+        raise ValueError(f"SB3 SAC cannot train on {env_id}: it has {refused}, SAC needs Box ones")
     run_dir.mkdir(parents=True, exist_ok=True)
     resumed = _resume(run_dir, env_id, seed, env, settings)
     if resumed is None:

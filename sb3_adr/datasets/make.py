@@ -37,7 +37,7 @@ from sb3_adr.datasets.behavior import (
 )
 from sb3_adr.datasets.embedded import SquashedGaussianActor
 from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, require_episodes
-from sb3_adr.datasets.writer import dataset_exists, validate_dataset_id, write_dataset
+from sb3_adr.datasets.writer import refuse_existing, validate_dataset_id, write_dataset
 from sb3_adr.envs import make_env
 
 DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
@@ -222,15 +222,6 @@ def _describe(kind: str, context: dict[str, Any], returns: np.ndarray) -> str:
     )
 
 
-def _refuse_existing(ids: dict[str, str], force: bool) -> None:
-    existing = [dataset_id for dataset_id in ids.values() if dataset_exists(dataset_id)]
-    if existing and not force:
-        raise FileExistsError(
-            f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
-            "or use --prefix / --version / --only"
-        )
-
-
 def make_datasets(
     env_id: str,
     from_dir: str | Path,
@@ -271,7 +262,7 @@ def make_datasets(
     records = read_checkpoints(run_dir)
     medium, expert = choose_checkpoints(records, medium_fraction)
     ids = dataset_ids(env_id, prefix, kinds, version)
-    _refuse_existing(ids, force)
+    refuse_existing(list(ids.values()), force)
     replay_end = replay_end_of(run_dir, medium) if "medium-replay" in kinds else None
     if replay_end is not None and replay_rows(run_dir) < replay_end:  # before hours of rollouts, not after
         load_replay(run_dir, replay_end)  # raises, saying which rows there are and what to pass

@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, make_env
-from sb3_adr.datasets.writer import dataset_exists, write_dataset
+from sb3_adr.datasets.writer import dataset_exists, refuse_existing, write_dataset
 
 KITCHEN_TASKS = ["microwave", "kettle", "light switch", "slide cabinet"]
 SYNTHETIC_KINDS = ("scripted", "noisy", "random")
@@ -252,12 +252,7 @@ def make_synthetic_datasets(
     if noise < 0:
         raise ValueError(f"--noise (noise) must be >= 0 (a standard deviation), got {noise}")
     ids = {kind: f"{prefix.strip('/')}/{config['name']}/{kind}-v0" for kind in kinds}
-    existing = [dataset_id for dataset_id in ids.values() if dataset_exists(dataset_id)]
-    if existing and not force:  # before writing any: a family half old, half new would mix two settings
-        raise FileExistsError(
-            f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
-            "or use --prefix"
-        )
+    refuse_existing(list(ids.values()), force, other_ids="--prefix")
     env = make_env(env_id, **config["env_kwargs"])
     ref_min, ref_max = D4RL_REF_SCORES[config["name"]]
     ref = {

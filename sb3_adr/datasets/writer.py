@@ -132,6 +132,20 @@ def _env_id_of(env_id: str | gym.Env) -> str:
     return env_id
 
 
+def refuse_existing(ids: Sequence[str], force: bool, other_ids: str = "--prefix / --version / --only") -> None:
+    """Refuse, before any rollout, to make a family of datasets of which some ids exist (without ``force``): writing
+    the others first would leave a family made with two settings.
+
+    :param other_ids: the options that give other ids, for the message
+    """
+    existing = [dataset_id for dataset_id in ids if dataset_exists(dataset_id)]
+    if existing and not force:
+        raise FileExistsError(
+            f"Minari dataset(s) {', '.join(existing)} already exist; pass --force (force=True) to overwrite them, "
+            f"or use {other_ids}"
+        )
+
+
 def write_dataset(
     dataset_id: str,
     episodes: Sequence[EpisodeBuffer],
