@@ -190,18 +190,10 @@ def library_versions() -> dict[str, str | None]:
     return versions
 
 
-def cpu_model() -> str | None:
-    """The CPU's model name (``/proc/cpuinfo``): training numbers can differ between CPUs in the last bits, which
-    seeds then amplify (docs/reliability.md), so a record says where it was made."""
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), None)
-    except OSError:
-        return None
-
-
 def machine() -> dict[str, Any]:
     """Where the numbers were measured."""
+    from sb3_adr.machine import cpu_kernels, cpu_model  # here, not at the top: the oracle's venv has no sb3_adr
+
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not on Linux
@@ -214,4 +206,5 @@ def machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "hostname": platform.node(),
         "cpu_model": cpu_model(),
+        "kernels": cpu_kernels(),  # numbers differ across kernels in the last bits (sb3_adr.machine)
     }

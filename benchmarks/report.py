@@ -1051,12 +1051,18 @@ def commit_summary(records: Records) -> str:
 
 
 def machine_summary(records: Records) -> str:
-    """Which CPUs and library versions the runs were made with (records carry them since 2026-12-16)."""
+    """Which CPUs (and, since 2026-12-17, their numpy / BLAS / torch kernels) and library versions the runs were
+    made with (records carry them since 2026-12-16)."""
     cpus: dict[str, int] = defaultdict(int)
     versions: dict[str, int] = defaultdict(int)
     for record in records:
         if "machine" in record:
-            cpus[f"{record['machine'].get('cpu_model')}, {record['machine'].get('cpus')} CPUs"] += 1
+            where = record["machine"]
+            kernels = where.get("kernels") or {}  # recorded since 2026-12-17 (sb3_adr.machine)
+            paths = [kernels.get(name) for name in ("numpy_simd", "blas", "torch_cpu")]
+            labels = ("numpy", "BLAS", "torch")
+            kernel_text = "".join(f", {label} {path}" for label, path in zip(labels, paths) if path)
+            cpus[f"{where.get('cpu_model')}, {where.get('cpus')} CPUs{kernel_text}"] += 1
         if "versions" in record:
             versions[", ".join(f"{name} {v}" for name, v in record["versions"].items() if v)] += 1
     unknown = sum("machine" not in record for record in records)

@@ -154,25 +154,46 @@ def changed_data(tasks: list[Task], records: list[dict], runs_path: Path | str =
 
     changed = {}
     for task in tasks:
-        seen = {
-            (record["dataset_fingerprint"], record.get("demonstrations_fingerprint"))
+        runs = [
+            record
             for record in records
             if record.get("dataset_fingerprint")
             and (record.get("task"), record.get("source")) == (task.name, task.source)
             and _same_data(record, task)
-        }
+        ]
+        seen = {(record["dataset_fingerprint"], record.get("demonstrations_fingerprint")) for record in runs}
         if not seen:
             continue
         now = (dataset_fingerprint(task.dataset), dataset_fingerprint(task.demonstrations))
         if seen - {now}:
             was = ", ".join(" / ".join(str(f) for f in pair) for pair in sorted(seen - {now}, key=str))
+            other = [
+                record
+                for record in runs
+                if (record["dataset_fingerprint"], record.get("demonstrations_fingerprint")) != now
+            ]
             changed[task.name] = (
                 f"its datasets {task.dataset} / {task.demonstrations} hold other data (fingerprints "
                 f"{now[0]} / {now[1]}) than its runs recorded in {runs_path} saw ({was}); more runs would mix the "
-                "two. Remake the data the runs saw, or give the new datasets a new version (`sb3-adr datasets make "
-                "--version N`) and name them in the task list, or use another --out"
+                f"two.{_other_cpu_note(other)} Remake the data the runs saw, or give the new datasets a new version "
+                "(`sb3-adr datasets make --version N`) and name them in the task list, or use another --out"
             )
     return changed
+
+
+def _other_cpu_note(records: list[dict]) -> str:
+    """Why remade data can differ although its recipe did not: those runs were made on another CPU (the same
+    actors and seeds roll out other episodes where numpy's kernels differ; docs/datasets.md)."""
+    from sb3_adr.machine import cpu_model
+
+    here = cpu_model()
+    theirs = sorted({str(record.get("machine", {}).get("cpu_model")) for record in records} - {str(here)})
+    if not theirs:
+        return ""
+    return (
+        f" Those runs were made on {', '.join(theirs)} and this machine is {here or 'an unknown CPU'}: datasets "
+        "rolled out again on another CPU can hold other episodes (docs/datasets.md, 'Remaking on another machine')."
+    )
 
 
 # ------------------------------------------------------------------------------------------------ planning

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH_DIR))
@@ -197,6 +198,7 @@ def test_records_carry_final_score_max_score_and_every_evaluation(first_run):
         assert record["wall_s"] > 0 and record["git_commit"] and record["resumed"] == 0
         assert [record["dataset_fingerprint"], record["demonstrations_fingerprint"]] == fingerprints
         assert record["versions"]["torch"] and record["machine"]["cpus"] and "hostname" not in record["machine"]
+        assert record["machine"]["kernels"]["torch_cpu"] == torch.backends.cpu.get_cpu_capability()
         assert (first_run / record["actions_file"]).exists()
         assert (first_run / "logs" / record["key"] / "run.log").exists()
         assert not (first_run / "checkpoints" / record["key"]).exists()  # removed once the record is durable
@@ -251,6 +253,13 @@ def test_a_task_whose_data_changed_under_its_id_is_skipped_with_the_fix(bench, f
     printed = capsys.readouterr().out
     assert "skipping hopper-medium: its datasets tiny/hopper/medium-v0" in printed and "--version N" in printed
     assert "0 runs to do" in printed and len(_records(out)) == 1
+    assert "another CPU" not in printed  # the record was made here: no CPU to blame
+    elsewhere = {**record, "dataset_fingerprint": "0" * 16, "machine": {**record["machine"], "cpu_model": "Other CPU"}}
+    (message,) = run_all.changed_data(
+        _bench_config.select_tasks(_bench_config.load_config(extra_suites=[bench["suite"]]), "tiny", ["hopper-medium"]),
+        [elsewhere],
+    ).values()
+    assert "Those runs were made on Other CPU" in message and "Remaking on another machine" in message
     # The same record with the fingerprints of the data as it is: the task runs.
     (task,) = _bench_config.select_tasks(_bench_config.load_config(extra_suites=[bench["suite"]]), "tiny", ["hopper-*"])
     assert run_all.changed_data([task], [record]) == {}

@@ -10,6 +10,7 @@ import pytest
 
 from sb3_adr.cli import build_parser, main
 from sb3_adr.datasets.behavior import list_replay_chunks, load_replay, read_checkpoints
+from sb3_adr.machine import describe_machine
 
 REPLAY_KEYS = {"obs", "next_obs", "actions", "rewards", "dones", "timeouts"}
 
@@ -159,6 +160,7 @@ def test_datasets_make_whole_chain(tiny_run, capsys):
         assert metadata["ref_max_score"] == datasets["expert"].storage.metadata["ref_max_score"]
         assert metadata["num_episodes_average_score"] == 2
         assert "D4RL recipe" in metadata["description"] and "200: 31" in metadata["description"]
+        assert f"Made on {describe_machine()}" in metadata["description"]  # other kernels, other data
         assert np.all(np.isfinite(minari.get_normalized_score(dataset, np.array([0.0, 100.0]))))
 
     # Rollout sizes: at most --size transitions, complete episodes only.

@@ -17,6 +17,7 @@ from sb3_adr.datasets.embedded import (
     load_embedded_actor,
     make_embedded_datasets,
 )
+from sb3_adr.machine import describe_machine
 
 SHARED_HOPPER = Path("/work/shared/behavior_policies/Hopper-v5")
 SOURCES = {"expert": "sac_520000.zip", "medium": "sac_220000.zip"}
@@ -101,6 +102,7 @@ def test_make_embedded_datasets_tiny(tmp_path, monkeypatch):
     assert metadata["ref_max_score"] > metadata["ref_min_score"]
     assert metadata["num_episodes_average_score"] == 1
     assert "over only 1 episodes" in metadata["description"]
+    assert f"Made on {describe_machine()}." in metadata["description"]
     # A second call keeps what exists (cheap), force=True remakes.
     assert make_embedded_datasets(size=2500, ref_episodes=1) == ids
     assert minari.load_dataset(ids["expert"]).total_steps == expert.total_steps

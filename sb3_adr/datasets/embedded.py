@@ -20,6 +20,7 @@ from torch import nn
 
 from sb3_adr.datasets.rollout import Policy, collect_episodes, episode_returns, evaluate_returns, require_episodes
 from sb3_adr.datasets.writer import dataset_exists, write_dataset
+from sb3_adr.machine import describe_machine
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -205,7 +206,8 @@ def _describe(kind: str, size: int, seed: int, ref: dict[str, Any], returns: np.
         f"episode dropped, reset seeds from {seed}. Mean episode return of this dataset {np.mean(returns):.1f} over "
         f"{len(returns)} episodes. ref_min_score = mean return of uniformly random actions "
         f"({ref['min']:.2f}), ref_max_score = mean return of the stochastic expert actor ({ref['max']:.2f}), each "
-        f"over only {ref['episodes']} episodes (small default; D4RL-style local datasets use 100)."
+        f"over only {ref['episodes']} episodes (small default; D4RL-style local datasets use 100). Made on "
+        f"{describe_machine()}."
     )
 
 

@@ -39,6 +39,7 @@ from sb3_adr.datasets.embedded import SquashedGaussianActor
 from sb3_adr.datasets.rollout import collect_episodes, episode_returns, evaluate_returns, require_episodes
 from sb3_adr.datasets.writer import refuse_existing, validate_dataset_id, write_dataset
 from sb3_adr.envs import make_env
+from sb3_adr.machine import describe_machine
 
 DATASET_KINDS = ("random", "medium", "medium-replay", "medium-expert", "expert")
 # Offsets of the reset seeds, so that no two rollouts (or the reference-score episodes) share initial states.
@@ -218,7 +219,9 @@ def _describe(kind: str, context: dict[str, Any], returns: np.ndarray) -> str:
         f"{len(returns)} episodes, mean return {np.mean(returns):.1f} (std {np.std(returns):.1f}). "
         f"ref_min_score {context['ref_min']:.2f} = mean return of uniformly random actions, ref_max_score "
         f"{context['ref_max']:.2f} = mean return of the expert checkpoint with stochastic actions "
-        f"(deterministic=False), each over {context['ref_episodes']} episodes. Seed {context['seed']}."
+        f"(deterministic=False), each over {context['ref_episodes']} episodes. Seed {context['seed']}. Made on "
+        f"{context['machine']}: the same actors and seeds can give other data on a CPU with other kernels "
+        "(docs/datasets.md)."
     )
 
 
@@ -287,6 +290,7 @@ def make_datasets(
         "ref_max": ref_max,
         "ref_episodes": ref_episodes,
         "replay_end": replay_end,
+        "machine": describe_machine(),
     }
     episodes = _episodes_for(kinds, env_id, run_dir, actors, context, progress)
     for kind in kinds:

@@ -1,0 +1,40 @@
+"""sb3_adr.machine: where numbers were computed, down to the kernels that round them."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import torch
+
+from sb3_adr import machine
+
+try:
+    from numpy._core import _multiarray_umath as umath
+except ImportError:  # numpy 1.x
+    from numpy.core import _multiarray_umath as umath
+
+
+def test_the_kernels_are_the_ones_numpy_and_torch_chose_here():
+    kernels = machine.cpu_kernels()
+    assert set(kernels) == {"numpy_simd", "blas", "torch_cpu"}
+    # numpy's widest target that this CPU runs (a dispatch target it supports, else its baseline).
+    supported = [name for name in umath.__cpu_dispatch__ if umath.__cpu_features__.get(name)]
+    assert kernels["numpy_simd"] == (supported or list(umath.__cpu_baseline__))[-1]
+    assert kernels["torch_cpu"] == torch.backends.cpu.get_cpu_capability()
+    np.ones((4, 4)) @ np.ones(4)  # the BLAS is loaded with numpy; threadpoolctl comes with the bench extra
+    assert isinstance(kernels["blas"], str) and kernels["blas"]
+
+
+def test_without_threadpoolctl_the_blas_is_unknown_not_an_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "threadpoolctl", None)  # import fails
+    assert machine.cpu_kernels()["blas"] is None
+
+
+def test_the_description_names_the_cpu_and_its_kernels(monkeypatch):
+    monkeypatch.setattr(machine, "cpu_model", lambda: "Some CPU")
+    monkeypatch.setattr(machine, "cpu_kernels", lambda: {"numpy_simd": "X86_V4", "blas": None, "torch_cpu": "AVX512"})
+    assert machine.describe_machine() == "Some CPU (numpy_simd X86_V4, torch_cpu AVX512)"
+    monkeypatch.setattr(machine, "cpu_model", lambda: None)
+    monkeypatch.setattr(machine, "cpu_kernels", lambda: {"numpy_simd": None, "blas": None, "torch_cpu": None})
+    assert machine.describe_machine() == "an unknown CPU"
