@@ -165,6 +165,7 @@ def _cmd_datasets_make(args: argparse.Namespace) -> int:
         only=only,
         progress=not args.no_progress,
         version=args.version,
+        portable=args.portable,
     )
 
 
@@ -253,6 +254,12 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
         type=_non_negative_int,
         default=0,
         help="the -vN of the ids; a new one for datasets from another behaviour run (an id names one dataset)",
+    )
+    make.add_argument(
+        "--portable",
+        action="store_true",
+        help="actions that do not depend on this CPU's numpy/BLAS kernels (3x slower forward pass; other data than "
+        "without it, so use a new --version)",
     )
     _add_common_make_args(make, "local")
     make.set_defaults(func=_cmd_datasets_make)

@@ -249,6 +249,24 @@ def test_exported_actors_remake_the_rolled_out_datasets_exactly(tiny_run, tmp_pa
         assert dataset_fingerprint(f"bundle/hopper/{kind}-v0") == dataset_fingerprint(f"full/hopper/{kind}-v0")
 
 
+def test_datasets_make_portable_rolls_out_with_the_kernel_independent_forward_pass(tiny_run):
+    """--portable reaches the rollouts (other data than without it, on the same seeds) and the description."""
+    import minari
+
+    from sb3_adr.datasets.info import dataset_fingerprint
+
+    common = ["datasets", "make", "Hopper-v5", "--from", str(tiny_run), "--only", "expert", "--size", "300"]
+    common += ["--ref-episodes", "1", "--no-progress"]
+    assert main([*common, "--prefix", "plain"]) == 0
+    assert main([*common, "--prefix", "portable", "--portable"]) == 0
+    plain, portable = (minari.load_dataset(f"{prefix}/hopper/expert-v0") for prefix in ("plain", "portable"))
+    assert "portable forward pass" in portable.storage.metadata["description"]
+    assert "portable forward pass" not in plain.storage.metadata["description"]
+    assert dataset_fingerprint(portable) != dataset_fingerprint(plain)
+    first = (next(iter(d.iterate_episodes())).actions[:5] for d in (plain, portable))
+    assert np.allclose(*first, atol=1e-5)  # the same actions up to rounding, at first
+
+
 def test_datasets_make_refuses_a_run_of_another_env_before_any_rollout(tiny_run, tmp_path, capsys):
     """HalfCheetah-v5 and Walker2d-v5 have the same shapes: the run's recorded env must be compared, or a run of
     one would make datasets of the other without an error."""

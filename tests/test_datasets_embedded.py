@@ -20,6 +20,7 @@ from sb3_adr.datasets.embedded import (
 from sb3_adr.machine import describe_machine
 
 SHARED_HOPPER = Path("/work/shared/behavior_policies/Hopper-v5")
+WALKER_ACTOR = Path(__file__).resolve().parents[1] / "benchmarks" / "behavior" / "Walker2d-v5-v1" / "actor_240000.pt"
 SOURCES = {"expert": "sac_520000.zip", "medium": "sac_220000.zip"}
 
 
@@ -112,3 +113,55 @@ def test_too_small_a_size_is_named(tmp_path, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     with pytest.raises(ValueError, match="--size"):
         make_embedded_datasets(size=50, ref_episodes=1, kinds=("expert",))
+
+
+def test_the_portable_forward_pass_computes_the_same_actions():
+    """``as_policy(portable=True)`` is the same function (float64 instead of float32, the same noise draw)."""
+    actor = SquashedGaussianActor.from_file(WALKER_ACTOR)
+    obs = np.random.default_rng(0).standard_normal((50, 17))
+    with torch.no_grad():
+        expected = actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+    portable = actor.as_policy(deterministic=True, portable=True)
+    assert np.allclose([portable(o) for o in obs], expected, atol=1e-5)
+    default, portable = actor.as_policy(False, seed=3), actor.as_policy(False, seed=3, portable=True)
+    pairs = [(default(o), portable(o)) for o in obs]
+    assert all(b.dtype == np.float32 and np.allclose(a, b, atol=1e-5) for a, b in pairs)
+    assert not np.allclose(pairs[0][1], pairs[1][1])  # the noise moves on
+
+
+_KERNEL_PROBE = """
+import hashlib, sys
+import numpy as np
+from sb3_adr.datasets.embedded import SquashedGaussianActor
+actor = SquashedGaussianActor.from_file(sys.argv[1])
+obs = np.random.default_rng(0).standard_normal((300, 17)) * 3
+for portable in (False, True):
+    policy = actor.as_policy(False, seed=1, portable=portable)
+    print(hashlib.sha256(np.stack([policy(o) for o in obs]).tobytes()).hexdigest()[:16])
+"""
+
+
+def test_the_portable_actions_do_not_depend_on_the_kernels_numpy_and_the_blas_chose():
+    """The same actions, bit for bit, with numpy's widest SIMD loops turned off and with OpenBLAS's oldest x86
+    kernels: what another CPU would choose, on this one (docs/datasets.md, "Remaking on another machine")."""
+    import os
+    import subprocess
+    import sys
+
+    from sb3_adr.machine import cpu_kernels
+
+    variants = [{}, {"OPENBLAS_CORETYPE": "Prescott"}]
+    widest = cpu_kernels()["numpy_simd"]
+    if widest and widest.startswith("X86_V") and widest != "X86_V2":  # a dispatch target above the baseline
+        variants.append({"NPY_DISABLE_CPU_FEATURES": widest})
+    hashes = []
+    for variant in variants:
+        env = {**os.environ, **variant}
+        done = subprocess.run(
+            [sys.executable, "-c", _KERNEL_PROBE, str(WALKER_ACTOR)], env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr
+        hashes.append(done.stdout.split())
+    default, portable = zip(*hashes)
+    assert len(set(portable)) == 1, dict(zip(map(str, variants), portable))
+    print("default forward pass, per variant:", dict(zip(map(str, variants), default)))

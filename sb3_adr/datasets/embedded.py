@@ -9,6 +9,7 @@ in about a minute, with no download.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -81,14 +82,21 @@ class SquashedGaussianActor(nn.Module):
             squashed = th.tanh(mean + std * noise)
         return self.action_low + 0.5 * (squashed + 1.0) * (self.action_high - self.action_low)
 
-    def as_policy(self, deterministic: bool = False, seed: int = 0) -> Policy:
+    def as_policy(self, deterministic: bool = False, seed: int = 0, portable: bool = False) -> Policy:
         """A callable ``obs -> action`` (numpy, one observation) for rollouts.
 
         The forward pass runs in numpy (float32), several times faster than torch for a single observation; it
-        computes the same function as ``forward``.
+        computes the same function as ``forward``. numpy and its BLAS pick their kernels by the CPU, and other
+        kernels can round differently in the last bit, which a rollout can grow into other episodes
+        (docs/datasets.md, "Remaking on another machine"). ``portable=True`` computes the same function with
+        operations whose result does not depend on the kernels: float64 products summed in a fixed order (no
+        BLAS), ``exp`` and ``tanh`` from Python's ``math``, the action rounded to float32 once at the end: about
+        150 instead of 50 us per action for SB3's 256 x 256 actor, and other last bits than the default (a dataset
+        made with it is another dataset than one made without).
 
         :param deterministic: deterministic (``tanh(mu)``) or stochastic actions
         :param seed: seed of the noise generator
+        :param portable: the kernel-independent forward pass
         :return: the policy
         """
         params = {key: value.detach().cpu().numpy().astype(np.float32) for key, value in self.state_dict().items()}
@@ -97,6 +105,8 @@ class SquashedGaussianActor(nn.Module):
         std_w, std_b = params["log_std.weight"].T.copy(), params["log_std.bias"]
         low, high = params["action_low"], params["action_high"]
         rng = np.random.default_rng(seed)
+        if portable:
+            return _portable_policy(hidden, (mu_w, mu_b), (std_w, std_b), (low, high), rng, deterministic)
 
         def policy(obs: np.ndarray) -> np.ndarray:
             latent = np.asarray(obs, dtype=np.float32).reshape(-1)
@@ -185,6 +195,33 @@ def embedded_actor_note(kind: str) -> dict[str, Any]:
     :param kind: ``"expert"`` or ``"medium"``
     """
     return json.loads((WEIGHTS_DIR / EMBEDDED_ACTORS[kind]).with_suffix(".json").read_text())
+
+
+def _portable_policy(hidden, mu, log_std, bounds, rng: np.random.Generator, deterministic: bool) -> Policy:
+    """``SquashedGaussianActor.as_policy(portable=True)``: every operation is an IEEE multiply, add, max or
+    clip, elementwise, in a fixed order (``(x[:, None] * w).sum(axis=0)`` adds the rows one after another, which
+    no SIMD width reorders), or ``math.exp`` / ``math.tanh`` on single numbers; so the bits do not depend on the
+    kernels numpy or a BLAS chose. The noise is the same float32 draw as the default's."""
+    layers = [(weight.astype(np.float64), bias.astype(np.float64)) for weight, bias in hidden]
+    (mu_w, mu_b), (std_w, std_b) = ((w.astype(np.float64), b.astype(np.float64)) for w, b in (mu, log_std))
+    low, high = (bound.astype(np.float64) for bound in bounds)
+
+    def linear(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+        return (x[:, None] * weight).sum(axis=0) + bias
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        latent = np.asarray(obs, dtype=np.float32).reshape(-1).astype(np.float64)
+        for weight, bias in layers:
+            latent = np.maximum(linear(latent, weight, bias), 0.0)
+        mean = linear(latent, mu_w, mu_b)
+        if not deterministic:
+            log_std = np.clip(linear(latent, std_w, std_b), LOG_STD_MIN, LOG_STD_MAX)
+            noise = rng.standard_normal(mean.shape, dtype=np.float32).astype(np.float64)
+            mean = mean + np.array([math.exp(value) for value in log_std]) * noise
+        squashed = np.array([math.tanh(value) for value in mean])
+        return (low + 0.5 * (squashed + 1.0) * (high - low)).astype(np.float32)
+
+    return policy
 
 
 def _describe(kind: str, size: int, seed: int, ref: dict[str, Any], returns: np.ndarray, notes: dict) -> str:

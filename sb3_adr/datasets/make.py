@@ -220,9 +220,17 @@ def _describe(kind: str, context: dict[str, Any], returns: np.ndarray) -> str:
         f"ref_min_score {context['ref_min']:.2f} = mean return of uniformly random actions, ref_max_score "
         f"{context['ref_max']:.2f} = mean return of the expert checkpoint with stochastic actions "
         f"(deterministic=False), each over {context['ref_episodes']} episodes. Seed {context['seed']}. Made on "
-        f"{context['machine']}: the same actors and seeds can give other data on a CPU with other kernels "
-        "(docs/datasets.md)."
+        f"{context['machine']}{_forward_pass_note(context['portable'])}"
     )
+
+
+def _forward_pass_note(portable: bool) -> str:
+    if portable:
+        return (
+            ", with the portable forward pass (float64, fixed summation order, no BLAS or SIMD math), whose "
+            "actions do not depend on the CPU's kernels (docs/datasets.md)."
+        )
+    return ": the same actors and seeds can give other data on a CPU with other kernels (docs/datasets.md)."
 
 
 def make_datasets(
@@ -238,6 +246,7 @@ def make_datasets(
     only: Sequence[str] | None = None,
     progress: bool = False,
     version: int = 0,
+    portable: bool = False,
 ) -> dict[str, str]:
     """Make ``<prefix>/<env>/{random,medium,medium-replay,medium-expert,expert}-v<version>`` from a behaviour run.
 
@@ -252,6 +261,9 @@ def make_datasets(
     :param only: subset of the kinds to make (default all five)
     :param progress: progress bars
     :param version: the ``-vN`` of the ids: a new one for datasets from another behaviour run (``dataset_ids``)
+    :param portable: roll out with the kernel-independent forward pass (``SquashedGaussianActor.as_policy``):
+        actions that do not depend on the kernels numpy and its BLAS chose on this CPU; other data than without
+        it, so for a new ``version``
     :return: ``{kind: dataset_id}`` of the datasets made
     """
     kinds = list(dict.fromkeys(DATASET_KINDS if only is None else only))  # each kind once
@@ -275,7 +287,7 @@ def make_datasets(
     for kind, actor in actors.items():
         _refuse_actor_of_other_spaces(actor, env_id, f"the {kind} checkpoint of {run_dir}")
     ref_min = float(np.mean(_rollout_returns(env_id, None, ref_episodes, seed, "ref-random", progress)))
-    expert_policy = actors["expert"].as_policy(deterministic=False, seed=seed + 2)
+    expert_policy = actors["expert"].as_policy(deterministic=False, seed=seed + 2, portable=portable)
     ref_max = float(np.mean(_rollout_returns(env_id, expert_policy, ref_episodes, seed, "ref-expert", progress)))
     context = {
         "env_id": env_id,
@@ -291,6 +303,7 @@ def make_datasets(
         "ref_episodes": ref_episodes,
         "replay_end": replay_end,
         "machine": describe_machine(),
+        "portable": portable,
     }
     episodes = _episodes_for(kinds, env_id, run_dir, actors, context, progress)
     for kind in kinds:
@@ -353,10 +366,11 @@ def _episodes_for(
     seed, size = int(context["seed"]), int(context["size"])
     episodes: dict[str, list[EpisodeBuffer]] = {}
     noise_seeds = {"medium": seed + 1, "expert": seed + 3}
+    portable = bool(context["portable"])
     for kind in ("random", "medium", "expert"):
         if kind not in needed:
             continue
-        policy = None if kind == "random" else actors[kind].as_policy(deterministic=False, seed=noise_seeds[kind])
+        policy = None if kind == "random" else actors[kind].as_policy(False, seed=noise_seeds[kind], portable=portable)
         episodes[kind] = collect_episodes(
             env_id, policy, n_transitions=size, seed=seed + SEED_OFFSETS[kind], progress=progress, desc=kind
         )
