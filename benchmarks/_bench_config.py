@@ -49,7 +49,8 @@ class Task:
     :param reference: (random, expert) returns for the normalised score; ``None``: from the dataset
     :param unavailable: why the task cannot run with this source (``None`` when it can)
     :param maker: ``"embedded"`` / ``"synthetic"``: the sb3_adr.datasets maker that creates missing datasets
-    :param hint: how to get a missing dataset (``{env_id}`` and ``{dataset_id}`` filled in)
+    :param hint: how to get a missing dataset (``{env_id}`` and ``{dataset_id}`` filled in): the suite's
+        ``hints`` for the source, or the source block's own ``hint`` where its datasets need another recipe
     """
 
     name: str
@@ -198,7 +199,7 @@ def _parse_task(name: str, raw: dict[str, Any], suite: dict[str, Any], path: Pat
                 reference=None if reference is None else (float(reference[0]), float(reference[1])),
                 unavailable=unavailable,
                 maker=suite.get("maker"),
-                hint=suite.get("hints", {}).get(source),
+                hint=ids.get("hint", suite.get("hints", {}).get(source)),  # a task's own recipe wins
             )
         )
     return tasks

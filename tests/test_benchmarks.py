@@ -109,8 +109,10 @@ def test_configs_define_the_papers_tasks_and_budgets():
     for name in gym:
         local, minari = config.tasks[(name, "local")], config.tasks[(name, "minari")]
         assert local.n_demos == 5 and local.unavailable is None
-        # walker2d and ant read -v1: datasets remade from new behaviour runs (benchmarks/configs/gym_mujoco.yaml)
+        # walker2d and ant read -v1: datasets remade from new behaviour runs (benchmarks/configs/gym_mujoco.yaml);
+        # walker2d-medium-expert -v2: the same run, rolled out with --portable
         version = "v1" if name.startswith(("walker2d", "ant")) else "v0"
+        version = "v2" if name == "walker2d-medium-expert" else version
         assert local.demonstrations.endswith(f"/expert-{version}") and local.dataset.endswith(f"-{version}")
         assert (minari.unavailable is None) == name.endswith("-medium")
         assert local.paper_objective == ("weighted" if name == "halfcheetah-medium-replay" else "upper_bound")
@@ -165,6 +167,10 @@ def test_missing_local_dataset_is_skipped_with_how_to_make_it(bench, tmp_path, c
     out = capsys.readouterr().out
     assert "`sb3-adr datasets make Walker2d-v5 --from BEHAVIOR_DIR --version 1`" in out
     assert "`sb3-adr behavior train Walker2d-v5 --out BEHAVIOR_DIR`" in out and "benchmarks/behavior/" in out
+    # A task whose datasets need another recipe names it (its source block's own hint).
+    args[args.index("walker2d-medium")] = "walker2d-medium-expert"
+    assert run_all.main([*args, "--no-progress"]) == 0
+    assert "--from benchmarks/behavior/Walker2d-v5-v1 --version 2 --portable" in capsys.readouterr().out
 
 
 def test_a_source_the_profiles_tasks_lack_says_to_pass_tasks(capsys):

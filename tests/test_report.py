@@ -264,35 +264,35 @@ def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
 def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data():
     """Seeds 0 and 2 on v0, then seed 0 again on v1 (same key: latest_records keeps it): seed 2's v0 run is left
     out of the tables and named in the note, not averaged with the v1 run."""
-    v0 = {"dataset": "local/walker2d/medium-expert-v0", "demonstrations": "local/walker2d/expert-v0"}
-    v1 = {"dataset": "local/walker2d/medium-expert-v1", "demonstrations": "local/walker2d/expert-v1"}
+    v0 = {"dataset": "local/walker2d/medium-v0", "demonstrations": "local/walker2d/expert-v0"}
+    v1 = {"dataset": "local/walker2d/medium-v1", "demonstrations": "local/walker2d/expert-v1"}
     old = [
-        _record("walker2d-medium-expert", "bc_all", seed, 10.0, finished_at=f"2026-12-14T0{seed}:00:00+0000", **v0)
+        _record("walker2d-medium", "bc_all", seed, 10.0, finished_at=f"2026-12-14T0{seed}:00:00+0000", **v0)
         for seed in (0, 2)
     ]
-    new = _record("walker2d-medium-expert", "bc_all", 0, 50.0, finished_at="2026-12-16T10:00:00+0000", **v1)
+    new = _record("walker2d-medium", "bc_all", 0, 50.0, finished_at="2026-12-16T10:00:00+0000", **v1)
     other_task = _record("hopper-medium", "bc_all", 0, 30.0, finished_at="2026-12-13T00:00:00+0000")
     kept, left_out = report.split_by_data([*old, other_task, new])
     kept, left_out = report.latest_records(kept), report.latest_records(left_out)
     assert [(r["task"], r["seed"], r["final_score"]) for r in kept] == [
         ("hopper-medium", 0, 30.0),
-        ("walker2d-medium-expert", 0, 50.0),
+        ("walker2d-medium", 0, 50.0),
     ]
     assert [(r["seed"], r["dataset"]) for r in left_out] == [(0, old[0]["dataset"]), (2, old[1]["dataset"])]
     (note,) = report.left_out_note(left_out)
     assert (
-        "2 runs on other data than their task's rows show (walker2d-medium-expert: 2 on "
-        "`local/walker2d/medium-expert-v0` / `local/walker2d/expert-v0` (D* = 5 episodes)" in note
+        "2 runs on other data than their task's rows show (walker2d-medium: 2 on "
+        "`local/walker2d/medium-v0` / `local/walker2d/expert-v0` (D* = 5 episodes)" in note
     )
     # An old-data record written after the new run of its key (a job started before the config moved on) is an
     # old run, left out: it must neither replace the new run (as deduplicating by key before the split would) nor
     # bring the old data back (the data the config names wins over the newest record's).
-    assert report.planned_data(CONFIG, "standard", "local")["walker2d-medium-expert"] == (*v1.values(), 5)
+    assert report.planned_data(CONFIG, "standard", "local")["walker2d-medium"] == (*v1.values(), 5)
     late_old = {**old[0], "finished_at": "2026-12-16T11:00:00+0000"}
     kept, left_out = report.split_by_data([*old, other_task, new, late_old], CONFIG)
     assert [(r["task"], r["seed"], r["final_score"]) for r in report.latest_records(kept)] == [
         ("hopper-medium", 0, 30.0),
-        ("walker2d-medium-expert", 0, 50.0),
+        ("walker2d-medium", 0, 50.0),
     ]
     assert late_old in left_out
     # Of two records of one key on the same data, the one that finished last wins, whatever the file order.
@@ -312,8 +312,8 @@ def test_tasks_are_shown_in_the_configs_order_not_in_the_order_their_runs_finish
 
 
 def test_tasks_whose_runs_are_on_superseded_data_stay_out_of_findings_and_aggregates():
-    """walker2d-medium-expert on -v0 (lost and remade as -v1, which the config names now) is shown in the tables
-    but must not move the aggregates and statements of the current benchmark."""
+    """walker2d-medium-expert on -v0 (lost and remade under a new version, which the config names now) is shown in
+    the tables but must not move the aggregates and statements of the current benchmark."""
     data = report.planned_data(CONFIG, "standard", "local")
     current = {"dataset": data["hopper-medium"][0], "demonstrations": data["hopper-medium"][1]}
     old = {"dataset": "local/walker2d/medium-expert-v0", "demonstrations": "local/walker2d/expert-v0"}

@@ -15,6 +15,7 @@ hints:
 # walker2d and ant read -v1: their -v0 datasets (and the behaviour runs they came from) were lost with the machine
 # that made them on 2026-12-16; the -v1 ones are made from new behaviour runs (docs/datasets.md). Records on -v0
 # stay in runs.jsonl; run_all.py runs those tasks again on -v1 and report.py never mixes the two.
+# walker2d-medium-expert reads -v2 (the same behaviour run, rolled out with --portable; 2026-12-17).
 tasks:
   hopper-medium:
     env_id: Hopper-v5
@@ -51,7 +52,12 @@ tasks:
     minari: {unavailable: no mujoco/walker2d/medium-replay dataset on the official Minari remote}
   walker2d-medium-expert:
     env_id: Walker2d-v5
-    local: {dataset: local/walker2d/medium-expert-v1, demonstrations: local/walker2d/expert-v1}
+    # -v2, made with --portable: the -v1 data of its first 16 runs could not be remade on another CPU
+    # (docs/datasets.md, "Remaking on another machine"); those runs stay in runs.jsonl, superseded.
+    local:
+      dataset: local/walker2d/medium-expert-v2
+      demonstrations: local/walker2d/expert-v2
+      hint: "make it with `sb3-adr datasets make Walker2d-v5 --from benchmarks/behavior/Walker2d-v5-v1 --version 2 --portable --only medium,expert,medium-expert`"
     minari: {unavailable: no mujoco/walker2d/medium-expert dataset on the official Minari remote}
   ant-medium:
     env_id: Ant-v5
