@@ -182,17 +182,29 @@ def changed_data(tasks: list[Task], records: list[dict], runs_path: Path | str =
 
 
 def _other_cpu_note(records: list[dict]) -> str:
-    """Why remade data can differ although its recipe did not: those runs were made on another CPU (the same
-    actors and seeds roll out other episodes where numpy's kernels differ; docs/datasets.md)."""
-    from sb3_adr.machine import cpu_model
+    """Why remade data can differ although its recipe did not: those runs were made on another CPU, or on this
+    CPU model with other kernels (the same actors and seeds can roll out other episodes; docs/datasets.md).
+    Records that do not say where they were made (before 2026-12-16) are not blamed."""
+    from sb3_adr.machine import cpu_kernels, cpu_model
 
-    here = cpu_model()
-    theirs = sorted({str(record.get("machine", {}).get("cpu_model")) for record in records} - {str(here)})
-    if not theirs:
+    here, here_kernels = cpu_model(), cpu_kernels()
+    elsewhere = set()
+    for record in records:
+        where = record.get("machine") or {}
+        cpu, kernels = where.get("cpu_model"), where.get("kernels") or {}
+        if cpu is None:
+            continue
+        differ = sorted(k for k, v in kernels.items() if k in here_kernels and v != here_kernels[k])
+        if cpu != here:
+            elsewhere.add(cpu)
+        elif differ:
+            elsewhere.add(f"{cpu} with other {', '.join(differ)} kernels")
+    if not elsewhere:
         return ""
     return (
-        f" Those runs were made on {', '.join(theirs)} and this machine is {here or 'an unknown CPU'}: datasets "
-        "rolled out again on another CPU can hold other episodes (docs/datasets.md, 'Remaking on another machine')."
+        f" Those runs were made on {'; '.join(sorted(elsewhere))} and this machine is {here or 'an unknown CPU'}: "
+        "datasets rolled out again on another CPU can hold other episodes (docs/datasets.md, 'Remaking on another "
+        "machine')."
     )
 
 

@@ -1,12 +1,12 @@
-"""The CPU numbers were computed on, and the code paths that numpy, its BLAS and torch chose there.
+"""The CPU numbers were computed on, and the code paths that numpy, its BLAS, torch and the C library chose there.
 
-Results are bitwise repeatable on one machine, not across CPUs: numpy's ufuncs (``exp``, ``tanh``), the BLAS
-behind ``@`` and torch's kernels pick AVX2 or AVX-512 code at run time, and kernels of another width round some
-results differently in the last bit. A rollout or a training run can amplify such a bit into other numbers: the
-same exported actors and seeds remade Ant's datasets exactly on an AMD EPYC (AVX2) but not Walker2d's, both first
-made on an Intel Xeon whose kernels were not recorded (docs/datasets.md, "Remaking on another machine"). Datasets
-made by ``sb3-adr datasets make`` and the records of ``benchmarks/run_all.py`` say where they were made, so that
-such a difference can be explained.
+Results are bitwise repeatable on one machine, not across CPUs: numpy's ufuncs (``exp``, ``tanh``), the BLAS behind
+``@``, torch's kernels and glibc's math functions (FMA or not) pick their code at run time by the CPU, and other
+code can round some results differently in the last bit. A rollout or a training run can amplify such a bit into
+other numbers: the same exported actors and seeds remade Ant's datasets exactly on an AMD EPYC (AVX2) but not
+Walker2d's, both first made on an Intel Xeon whose kernels were not recorded (docs/datasets.md, "Remaking on another
+machine"). Datasets made by ``sb3-adr datasets make`` and the records of ``benchmarks/run_all.py`` say where they
+were made, so that such a difference can be explained.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def cpu_model() -> str | None:
 
 
 def _numpy_simd() -> str | None:
-    """The widest SIMD target numpy dispatches to here (e.g. ``X86_V3`` = AVX2, ``X86_V4`` or ``AVX512_SKX``)."""
+    """The widest SIMD target numpy dispatches to here (e.g. ``X86_V3`` = AVX2, ``X86_V4``, ``AVX512_ICL``)."""
     try:
         from numpy._core import _multiarray_umath as umath  # numpy >= 2
     except ImportError:  # pragma: no cover - numpy 1.x
@@ -39,8 +39,9 @@ def _numpy_simd() -> str | None:
 
 
 def _blas() -> str | None:
-    """The BLAS numpy and torch load and the kernel family it chose (e.g. ``openblas Haswell``); needs
-    threadpoolctl (installed with scikit-learn, the ``bench`` extra), ``None`` without it."""
+    """The shared BLAS library loaded (numpy's OpenBLAS) and the kernel family it chose (e.g. ``openblas
+    Haswell``); torch's own MKL is linked in and not seen here. Needs threadpoolctl (installed with
+    scikit-learn, the ``bench`` extra), ``None`` without it."""
     try:
         import threadpoolctl
     except ImportError:
@@ -63,13 +64,32 @@ def _torch_cpu() -> str | None:
     return get() if get is not None else None
 
 
-def cpu_kernels() -> dict[str, str | None]:
-    """The code paths chosen at run time by numpy (``numpy_simd``), its BLAS (``blas``) and torch
-    (``torch_cpu``): numbers computed with the same kernels round the same way.
+def _libm() -> str | None:
+    """The C library and whether the CPU has FMA (e.g. ``glibc 2.36, FMA``): glibc's ``exp``, ``sin`` and the
+    like, which MuJoCo's physics and Python's ``math`` call, come in FMA and non-FMA variants chosen by the CPU,
+    and other glibc versions bring other variants; they can differ in the last bit."""
+    import platform
 
-    :return: ``{"numpy_simd": ..., "blas": ..., "torch_cpu": ...}``, ``None`` where a library does not say
+    library, version = platform.libc_ver()
+    if not library:
+        return None
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            flags = next((line.split(":", 1)[1].split() for line in cpuinfo if line.startswith("flags")), None)
+    except OSError:
+        flags = None
+    fma = "" if flags is None else (", FMA" if "fma" in flags else ", no FMA")
+    return f"{library} {version}{fma}"
+
+
+def cpu_kernels() -> dict[str, str | None]:
+    """The code paths chosen at run time by numpy (``numpy_simd``), its BLAS (``blas``), torch (``torch_cpu``)
+    and the C math library (``libm``): numbers computed with the same kernels round the same way.
+
+    :return: ``{"numpy_simd": ..., "blas": ..., "torch_cpu": ..., "libm": ...}``, ``None`` where a library does
+        not say
     """
-    return {"numpy_simd": _numpy_simd(), "blas": _blas(), "torch_cpu": _torch_cpu()}
+    return {"numpy_simd": _numpy_simd(), "blas": _blas(), "torch_cpu": _torch_cpu(), "libm": _libm()}
 
 
 def describe_machine() -> str:

@@ -126,7 +126,21 @@ def test_the_portable_forward_pass_computes_the_same_actions():
     default, portable = actor.as_policy(False, seed=3), actor.as_policy(False, seed=3, portable=True)
     pairs = [(default(o), portable(o)) for o in obs]
     assert all(b.dtype == np.float32 and np.allclose(a, b, atol=1e-5) for a, b in pairs)
-    assert not np.allclose(pairs[0][1], pairs[1][1])  # the noise moves on
+    assert not np.allclose(portable(obs[0]), portable(obs[0]))  # the noise moves on from call to call
+
+
+@pytest.mark.parametrize("columns", [1, 2, 6, 256])
+def test_the_portable_matrix_vector_product_adds_the_rows_in_order(columns):
+    """Bit for bit ``((x0 w0 + x1 w1) + x2 w2) + ...``: an order no SIMD width changes (with one column numpy
+    would switch to its pairwise sum, which groups the terms otherwise)."""
+    from sb3_adr.datasets.embedded import _ordered_matvec
+
+    rng = np.random.default_rng(columns)
+    x, weight = rng.standard_normal(1000), rng.standard_normal((1000, columns))
+    expected = x[0] * weight[0]
+    for i in range(1, len(x)):
+        expected = expected + x[i] * weight[i]
+    assert _ordered_matvec(x, weight).tobytes() == expected.tobytes()
 
 
 _KERNEL_PROBE = """
@@ -150,10 +164,14 @@ def test_the_portable_actions_do_not_depend_on_the_kernels_numpy_and_the_blas_ch
 
     from sb3_adr.machine import cpu_kernels
 
+    try:
+        from numpy._core import _multiarray_umath as umath
+    except ImportError:  # numpy 1.x
+        from numpy.core import _multiarray_umath as umath
+    above_baseline = [name for name in umath.__cpu_dispatch__ if umath.__cpu_features__.get(name)]
     variants = [{}, {"OPENBLAS_CORETYPE": "Prescott"}]
-    widest = cpu_kernels()["numpy_simd"]
-    if widest and widest.startswith("X86_V") and widest != "X86_V2":  # a dispatch target above the baseline
-        variants.append({"NPY_DISABLE_CPU_FEATURES": widest})
+    if above_baseline:  # every dispatch target this CPU runs, off: numpy's baseline loops only
+        variants.append({"NPY_DISABLE_CPU_FEATURES": " ".join(above_baseline)})
     hashes = []
     for variant in variants:
         env = {**os.environ, **variant}
@@ -164,4 +182,5 @@ def test_the_portable_actions_do_not_depend_on_the_kernels_numpy_and_the_blas_ch
         hashes.append(done.stdout.split())
     default, portable = zip(*hashes)
     assert len(set(portable)) == 1, dict(zip(map(str, variants), portable))
-    print("default forward pass, per variant:", dict(zip(map(str, variants), default)))
+    if len(set(default)) == 1:  # nothing to show: these settings do not change numpy's or the BLAS's results here
+        pytest.skip(f"the kernel settings {variants} change no default action on this CPU ({cpu_kernels()})")

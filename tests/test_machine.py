@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import platform
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -17,7 +19,7 @@ except ImportError:  # numpy 1.x
 
 def test_the_kernels_are_the_ones_numpy_and_torch_chose_here():
     kernels = machine.cpu_kernels()
-    assert set(kernels) == {"numpy_simd", "blas", "torch_cpu"}
+    assert set(kernels) == {"numpy_simd", "blas", "torch_cpu", "libm"}
     # numpy's widest target that this CPU runs (a dispatch target it supports, else its baseline).
     supported = [name for name in umath.__cpu_dispatch__ if umath.__cpu_features__.get(name)]
     assert kernels["numpy_simd"] == (supported or list(umath.__cpu_baseline__))[-1]
@@ -38,3 +40,16 @@ def test_the_description_names_the_cpu_and_its_kernels(monkeypatch):
     monkeypatch.setattr(machine, "cpu_model", lambda: None)
     monkeypatch.setattr(machine, "cpu_kernels", lambda: {"numpy_simd": None, "blas": None, "torch_cpu": None})
     assert machine.describe_machine() == "an unknown CPU"
+
+
+def test_the_c_library_and_fma_are_named_they_choose_the_physics_math():
+    library, version = platform.libc_ver()
+    libm = machine.cpu_kernels()["libm"]
+    if not library:
+        assert libm is None
+        return
+    assert libm.startswith(f"{library} {version}")
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        flags = next(line for line in cpuinfo.read_text().splitlines() if line.startswith("flags")).split()
+        assert libm.endswith(", FMA" if "fma" in flags else ", no FMA")

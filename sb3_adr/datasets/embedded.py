@@ -88,11 +88,12 @@ class SquashedGaussianActor(nn.Module):
         The forward pass runs in numpy (float32), several times faster than torch for a single observation; it
         computes the same function as ``forward``. numpy and its BLAS pick their kernels by the CPU, and other
         kernels can round differently in the last bit, which a rollout can grow into other episodes
-        (docs/datasets.md, "Remaking on another machine"). ``portable=True`` computes the same function with
-        operations whose result does not depend on the kernels: float64 products summed in a fixed order (no
-        BLAS), ``exp`` and ``tanh`` from Python's ``math``, the action rounded to float32 once at the end: about
-        150 instead of 50 us per action for SB3's 256 x 256 actor, and other last bits than the default (a dataset
-        made with it is another dataset than one made without).
+        (docs/datasets.md, "Remaking on another machine"). ``portable=True`` computes the same function without
+        numpy's SIMD math or a BLAS: float64 products summed in a fixed order, ``exp`` and ``tanh`` from Python's
+        ``math`` (glibc: its FMA and non-FMA variants can differ in the last float64 bit, which the float32
+        rounding of the action almost always absorbs), the action rounded to float32 once at the end. It is 3-4
+        times slower (150-270 instead of 50-70 us per action for SB3's 256 x 256 actor, on a loaded 2-core
+        machine), and its last bits differ from the default's (a dataset made with it is another dataset).
 
         :param deterministic: deterministic (``tanh(mu)``) or stochastic actions
         :param seed: seed of the noise generator
@@ -197,25 +198,30 @@ def embedded_actor_note(kind: str) -> dict[str, Any]:
     return json.loads((WEIGHTS_DIR / EMBEDDED_ACTORS[kind]).with_suffix(".json").read_text())
 
 
+def _ordered_matvec(x: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """``x @ weight`` summed row after row, ``((x0 w0 + x1 w1) + x2 w2) + ...``, whatever numpy's SIMD width:
+    with two columns or more numpy's reduction over axis 0 adds whole rows elementwise in order (exactly rounded
+    IEEE adds); with one column it would switch to its pairwise sum, so a zero column is added and dropped."""
+    if weight.shape[1] == 1:
+        return (x[:, None] * np.hstack([weight, np.zeros_like(weight)])).sum(axis=0)[:1]
+    return (x[:, None] * weight).sum(axis=0)
+
+
 def _portable_policy(hidden, mu, log_std, bounds, rng: np.random.Generator, deterministic: bool) -> Policy:
-    """``SquashedGaussianActor.as_policy(portable=True)``: every operation is an IEEE multiply, add, max or
-    clip, elementwise, in a fixed order (``(x[:, None] * w).sum(axis=0)`` adds the rows one after another, which
-    no SIMD width reorders), or ``math.exp`` / ``math.tanh`` on single numbers; so the bits do not depend on the
-    kernels numpy or a BLAS chose. The noise is the same float32 draw as the default's."""
+    """``SquashedGaussianActor.as_policy(portable=True)``: elementwise IEEE multiplies, adds, max and clip in a
+    fixed order (``_ordered_matvec``), and ``math.exp`` / ``math.tanh`` on single numbers, so that numpy's SIMD
+    kernels and the BLAS play no part. The noise is the same float32 draw as the default's."""
     layers = [(weight.astype(np.float64), bias.astype(np.float64)) for weight, bias in hidden]
     (mu_w, mu_b), (std_w, std_b) = ((w.astype(np.float64), b.astype(np.float64)) for w, b in (mu, log_std))
     low, high = (bound.astype(np.float64) for bound in bounds)
 
-    def linear(x: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
-        return (x[:, None] * weight).sum(axis=0) + bias
-
     def policy(obs: np.ndarray) -> np.ndarray:
         latent = np.asarray(obs, dtype=np.float32).reshape(-1).astype(np.float64)
         for weight, bias in layers:
-            latent = np.maximum(linear(latent, weight, bias), 0.0)
-        mean = linear(latent, mu_w, mu_b)
+            latent = np.maximum(_ordered_matvec(latent, weight) + bias, 0.0)
+        mean = _ordered_matvec(latent, mu_w) + mu_b
         if not deterministic:
-            log_std = np.clip(linear(latent, std_w, std_b), LOG_STD_MIN, LOG_STD_MAX)
+            log_std = np.clip(_ordered_matvec(latent, std_w) + std_b, LOG_STD_MIN, LOG_STD_MAX)
             noise = rng.standard_normal(mean.shape, dtype=np.float32).astype(np.float64)
             mean = mean + np.array([math.exp(value) for value in log_std]) * noise
         squashed = np.array([math.tanh(value) for value in mean])

@@ -220,15 +220,20 @@ def _describe(kind: str, context: dict[str, Any], returns: np.ndarray) -> str:
         f"ref_min_score {context['ref_min']:.2f} = mean return of uniformly random actions, ref_max_score "
         f"{context['ref_max']:.2f} = mean return of the expert checkpoint with stochastic actions "
         f"(deterministic=False), each over {context['ref_episodes']} episodes. Seed {context['seed']}. Made on "
-        f"{context['machine']}{_forward_pass_note(context['portable'])}"
+        f"{context['machine']}{_forward_pass_note(kind, context['portable'])}"
     )
 
 
-def _forward_pass_note(portable: bool) -> str:
+def _forward_pass_note(kind: str, portable: bool) -> str:
+    """How the actor's actions were computed, for the kinds rolled out by an actor (random and medium-replay
+    use none); the reference scores of every kind come from the expert's rollouts."""
+    if kind in ("random", "medium-replay"):
+        return "."
     if portable:
         return (
-            ", with the portable forward pass (float64, fixed summation order, no BLAS or SIMD math), whose "
-            "actions do not depend on the CPU's kernels (docs/datasets.md)."
+            ", with the portable forward pass (float64, fixed summation order, no BLAS or numpy SIMD math): its "
+            "actions do not depend on numpy's or the BLAS's kernels; the physics still uses the C library's "
+            "math (docs/datasets.md)."
         )
     return ": the same actors and seeds can give other data on a CPU with other kernels (docs/datasets.md)."
 
