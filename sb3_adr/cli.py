@@ -258,8 +258,8 @@ def _add_datasets(subparsers: argparse._SubParsersAction) -> None:
     make.add_argument(
         "--portable",
         action="store_true",
-        help="actions that do not depend on this CPU's numpy/BLAS kernels (3x slower forward pass; other data than "
-        "without it, so use a new --version)",
+        help="actions that do not depend on this CPU's numpy/BLAS kernels (3-4x slower forward pass; other data "
+        "than without it, so use a new --version)",
     )
     _add_common_make_args(make, "local")
     make.set_defaults(func=_cmd_datasets_make)
