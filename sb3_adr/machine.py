@@ -14,13 +14,18 @@ from __future__ import annotations
 import contextlib
 
 
-def cpu_model() -> str | None:
-    """The CPU's model name from ``/proc/cpuinfo`` (``None`` where there is none, e.g. not on Linux)."""
+def _cpuinfo(field: str) -> str | None:
+    """The first ``field`` line of ``/proc/cpuinfo`` (``None`` where there is none, e.g. not on Linux)."""
     try:
         with open("/proc/cpuinfo") as cpuinfo:
-            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")), None)
+            return next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith(field)), None)
     except OSError:
         return None
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name from ``/proc/cpuinfo`` (``None`` where there is none, e.g. not on Linux)."""
+    return _cpuinfo("model name")
 
 
 def _numpy_simd() -> str | None:
@@ -73,12 +78,8 @@ def _libm() -> str | None:
     library, version = platform.libc_ver()
     if not library:
         return None
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            flags = next((line.split(":", 1)[1].split() for line in cpuinfo if line.startswith("flags")), None)
-    except OSError:
-        flags = None
-    fma = "" if flags is None else (", FMA" if "fma" in flags else ", no FMA")
+    flags = _cpuinfo("flags")
+    fma = "" if flags is None else (", FMA" if "fma" in flags.split() else ", no FMA")
     return f"{library} {version}{fma}"
 
 
