@@ -75,6 +75,13 @@ class Task:
         return tuple(dict.fromkeys(i for i in ids if i is not None))
 
 
+def recorded_on_current_data(record: dict, task: Task) -> bool:
+    """Whether a record was made on the data the task names now: D^, the demonstrations and ``n_demos`` (a field
+    the record lacks counts as the same; contents: run_all's ``changed_data``)."""
+    now = {"dataset": task.dataset, "demonstrations": task.demonstrations, "n_demos": task.n_demos}
+    return all(record.get(field) in (None, value) for field, value in now.items())
+
+
 @dataclass(frozen=True)
 class Algorithm:
     """An algorithm of the benchmark: an ADR configuration (objective, lambda, which data trains the policy).

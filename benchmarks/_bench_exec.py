@@ -125,11 +125,13 @@ def make_executor(execute: Callable[[Any], dict], backend: str, jobs: int | None
 # ------------------------------------------------------------------------------------------------ scheduling
 @dataclass
 class Outcome:
-    """What the loop saw: records of finished runs, failures (key -> message), density job results, and the seed
-    groups that failed as a group (key -> message) and were run seed by seed instead."""
+    """What the loop saw: records of finished runs, failures (key -> message), runs left to another process that
+    shares the output folder (key -> why), density job results, and the seed groups that failed as a group
+    (key -> message) and were run seed by seed instead."""
 
     records: list[dict] = field(default_factory=list)
     failures: dict[str, str] = field(default_factory=dict)
+    left: dict[str, str] = field(default_factory=dict)
     density: dict[str, dict] = field(default_factory=dict)
     unstacked: dict[str, str] = field(default_factory=dict)  # seed groups that failed and ran seed by seed
 
@@ -207,8 +209,10 @@ def run_plan(
     on_failure: Callable[[DensityJob | RunJob, str], None] | None = None,
     on_density: Callable[[dict], None] | None = None,
     stack: bool = False,
+    on_left: Callable[[str, str], None] | None = None,
 ) -> Outcome:
-    """Run every job of ``plan`` on ``executor``; ``on_record`` gets each finished run's record (in the driver).
+    """Run every job of ``plan`` on ``executor``; ``on_record`` gets each finished run's record (in the driver),
+    ``on_left`` the key of each run a worker left to another process, and why.
 
     With ``stack``, the seeds of one (task, algorithm) train together as one batched model (``RunGroup``).
     """
@@ -267,6 +271,10 @@ def run_plan(
             for record in future.result()["records"]:
                 outcome.records.append(record)
                 on_record(record)
+            for key, why in future.result().get("left", {}).items():
+                outcome.left[key] = why
+                if on_left is not None:
+                    on_left(key, why)
     return outcome
 
 

@@ -14,11 +14,17 @@ import platform
 import shutil
 import stat
 import subprocess
+import time
 import uuid
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no claims (one run_all per --out there)
+    fcntl = None  # type: ignore[assignment]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,6 +71,40 @@ def read_records(path: str | Path) -> list[dict[str, Any]]:
         if isinstance(record, dict):
             records.append(record)
     return records
+
+
+# ------------------------------------------------------------------------------------------------ claims
+class JobTaken(RuntimeError):
+    """Another process holds the job (``claim``)."""
+
+
+def claim(out_dir: str | Path, key: str, wait: bool = False) -> IO[str]:
+    """Hold job ``key`` of the output folder for this process until the returned file is closed.
+
+    Several ``run_all.py`` processes may share one ``--out`` (the profiles say to run several in the background);
+    each job (a run, an estimator pair) is claimed with an advisory lock (``flock``) on ``<out>/locks/<key>.lock``
+    before it is trained, so two processes never train it at once, writing the same checkpoints. The kernel
+    releases the lock when its holder ends, however it ends: a killed run leaves no stale claim. The file says
+    who holds it (pid, host, since when). With ``wait``, block until the holder is done; else raise
+    ``JobTaken``, naming the holder. On a system without ``fcntl`` (Windows) every claim succeeds.
+    """
+    path = Path(out_dir) / "locks" / f"{key}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 - the caller closes it to release the claim
+    if fcntl is None:  # pragma: no cover - Windows
+        return handle
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise JobTaken(f"{key} is being run by {holder}") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} on {platform.node()} since {time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
+    handle.flush()
+    return handle
 
 
 # ------------------------------------------------------------------------------------------------ atomic files

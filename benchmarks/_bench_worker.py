@@ -12,20 +12,25 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 import warnings
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _bench_config import DensityJob, RunGroup, RunJob, Task
+from _bench_config import DensityJob, RunGroup, RunJob, Task, recorded_on_current_data
 from _bench_io import (
+    JobTaken,
     atomic_write,
     atomic_write_text,
+    claim,
     code_version,
     latest_checkpoint,
     library_versions,
     machine,
+    read_records,
     write_checkpoint,
 )
 
@@ -34,15 +39,59 @@ ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2
 
 
 def execute(job: DensityJob | RunJob | RunGroup) -> dict[str, Any]:
-    """Entry point of every worker (process pool, Ray, or inline): run ``job``, return what the driver records."""
+    """Entry point of every worker (process pool, Ray, or inline): run ``job``, return what the driver records.
+
+    Each run is claimed first (``claim``): a run that another process is training, or has finished since this
+    one planned it (same ``--out``), is left to it, under ``"left"`` (key -> why) instead of ``"records"``. An
+    estimator pair another process is training is waited for, then reused.
+    """
     import torch
 
     torch.set_num_threads(1)
     if isinstance(job, DensityJob):
-        return {"kind": "density", "key": job.key, **train_density(job)}
-    if isinstance(job, RunGroup):
-        return {"kind": "group", "key": job.key, "records": train_group(job)}
-    return {"kind": "run", "key": job.key, "records": [train_run(job)]}
+        with _claim_or_wait(job.out_dir, f"density__{job.key}"):
+            return {"kind": "density", "key": job.key, **train_density(job)}
+    runs = list(job.runs) if isinstance(job, RunGroup) else [job]
+    with ExitStack() as claims:
+        mine, left = _claim_runs(runs, claims)
+        records = train_group(RunGroup(tuple(mine))) if len(mine) > 1 else [train_run(run) for run in mine]
+    kind = "group" if isinstance(job, RunGroup) else "run"
+    return {"kind": kind, "key": job.key, "records": records, "left": left}
+
+
+def _claim_runs(runs: list[RunJob], claims: ExitStack) -> tuple[list[RunJob], dict[str, str]]:
+    """The runs this process now holds (until ``claims`` closes) and still has to train; the others, and why."""
+    mine, left = [], {}
+    for run in runs:
+        try:
+            claims.enter_context(claim(run.out_dir, run.key))
+        except JobTaken as taken:
+            left[run.key] = f"left to another process: {taken}"
+            continue
+        finished = finished_since_planned(run)
+        if finished is not None:
+            left[run.key] = f"left: another process finished it (runs.jsonl, {finished.get('finished_at')})"
+            continue
+        mine.append(run)
+    return mine, left
+
+
+def _claim_or_wait(out_dir: str, key: str):
+    """The claim of ``key``; if another process holds it, say so on stderr and wait for it."""
+    try:
+        return claim(out_dir, key)
+    except JobTaken as taken:
+        print(f"{taken}: waiting for it", file=sys.stderr, flush=True)
+        return claim(out_dir, key, wait=True)
+
+
+def finished_since_planned(run: RunJob) -> dict[str, Any] | None:
+    """The record another process appended for ``run`` on the task's current data after this one read
+    runs.jsonl (the planner dropped the runs that were finished then), or None."""
+    for record in reversed(read_records(Path(run.out_dir) / "runs.jsonl")):
+        if record.get("key") == run.key and recorded_on_current_data(record, run.task):
+            return record
+    return None
 
 
 # ------------------------------------------------------------------------------------------------ logging

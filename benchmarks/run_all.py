@@ -40,6 +40,7 @@ from _bench_config import (
     RunJob,
     Task,
     load_config,
+    recorded_on_current_data,
     select_plan,
 )
 from _bench_exec import interrupt_message, make_executor, run_plan
@@ -159,7 +160,7 @@ def changed_data(tasks: list[Task], records: list[dict], runs_path: Path | str =
             for record in records
             if record.get("dataset_fingerprint")
             and (record.get("task"), record.get("source")) == (task.name, task.source)
-            and _same_data(record, task)
+            and recorded_on_current_data(record, task)
         ]
         seen = {(record["dataset_fingerprint"], record.get("demonstrations_fingerprint")) for record in runs}
         if not seen:
@@ -237,13 +238,6 @@ def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
     )
 
 
-def _same_data(record: dict, task: Task) -> bool:
-    """Whether a record was made on the data the task names now: D^, the demonstrations and ``n_demos`` (a field
-    the record lacks counts as the same; contents: ``changed_data``)."""
-    now = {"dataset": task.dataset, "demonstrations": task.demonstrations, "n_demos": task.n_demos}
-    return all(record.get(field) in (None, value) for field, value in now.items())
-
-
 def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
     """Remove runs that already have a record (same key) on the same datasets.
 
@@ -258,7 +252,7 @@ def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
         record = finished.get(run.key)
         if record is None:
             todo.append(run)
-        elif not _same_data(record, run.task):
+        elif not recorded_on_current_data(record, run.task):
             print(
                 f"note: {run.key} is finished on {record.get('dataset')} / {record.get('demonstrations')} (n_demos "
                 f"{record.get('n_demos')}); the task now reads {run.task.dataset} / {run.task.demonstrations} "
@@ -315,13 +309,17 @@ def execute_plan(plan: Plan, args: argparse.Namespace, runs_path: Path) -> dict[
         if isinstance(job, RunJob):
             bar.update(1)
 
+    def on_left(key: str, why: str) -> None:
+        bar.write(f"{key}: {why}")
+        bar.update(1)
+
     def on_density(result: dict) -> None:
         density_done[0] += 1
         bar.set_postfix_str(f"density {density_done[0]}/{len(plan.density_jobs)}")
 
     interrupted = False
     try:
-        outcome = run_plan(plan, executor, on_record, on_failure, on_density, stack=args.stack_seeds)
+        outcome = run_plan(plan, executor, on_record, on_failure, on_density, stack=args.stack_seeds, on_left=on_left)
     except KeyboardInterrupt:
         interrupted = True
         bar.close()

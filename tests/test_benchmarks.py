@@ -505,6 +505,72 @@ def test_a_failed_seed_group_is_run_seed_by_seed(bench, tmp_path):
     assert list(outcome.unstacked) == ["smoke__tiny__hopper-medium__adr_weighted__stack-s0-s2"]
 
 
+# ------------------------------------------------------------------------------------------------ shared --out
+def test_a_claim_is_exclusive_names_its_holder_and_dies_with_it(tmp_path):
+    """Two run_all processes on one --out must not train one job at once; a killed holder leaves no stale claim."""
+    import subprocess
+    import time
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", f"import sys, time; sys.path.insert(0, {str(BENCH_DIR)!r}); import _bench_io; "
+         f"held = _bench_io.claim({str(tmp_path)!r}, 'job'); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(_bench_io.JobTaken, match=rf"job is being run by pid {holder.pid} on "):
+            _bench_io.claim(tmp_path, "job")
+    finally:
+        holder.kill()
+        holder.wait()
+    deadline = time.time() + 10
+    while True:  # the kernel drops the lock with the process
+        try:
+            _bench_io.claim(tmp_path, "job").close()
+            break
+        except _bench_io.JobTaken:
+            assert time.time() < deadline, "the claim of a killed process was never released"
+            time.sleep(0.1)
+
+
+def test_a_run_another_process_holds_is_left_to_it(bench, tmp_path, capsys):
+    """run_all on an --out that another run_all is working in: the run it holds is neither trained nor recorded
+    here (no second writer of its checkpoints), the others are, and the batch ends well, saying why."""
+    (held, free) = _smoke_plan(bench, ["bc_demos", "bc_all"], [0], tmp_path).runs
+    with _bench_io.claim(tmp_path, held.key):
+        assert run_all.main(_args(bench, tmp_path, "--algorithms", "bc_demos", "bc_all")) == 0
+    assert [r["key"] for r in _records(tmp_path)] == [free.key]
+    assert not (tmp_path / "checkpoints" / held.key).exists()
+    out = capsys.readouterr().out
+    assert f"{held.key}: left to another process: {held.key} is being run by pid {os.getpid()}" in out
+    assert run_all.main(_args(bench, tmp_path, "--algorithms", "bc_demos", "bc_all")) == 0  # released: runs now
+    assert sorted(r["key"] for r in _records(tmp_path)) == sorted([held.key, free.key])
+
+
+@pytest.mark.parametrize("stack", [False, True])
+def test_a_run_finished_by_another_process_since_planning_is_not_run_again(bench, tmp_path, stack):
+    plan = _smoke_plan(bench, ["bc_demos"], [0, 2], tmp_path)
+    done, todo = plan.runs
+    other = {"key": done.key, "dataset": done.task.dataset, "demonstrations": done.task.demonstrations,
+             "finished_at": "2026-12-18T03:00:00+0000"}  # fmt: skip
+    _bench_io.append_record(tmp_path / "runs.jsonl", other)  # appended after the plan was made
+    executor = _bench_exec.InlineExecutor(_bench_worker.execute)
+    outcome = _bench_exec.run_plan(plan, executor, on_record=lambda record: None, stack=stack)
+    assert [r["key"] for r in outcome.records] == [todo.key]
+    assert outcome.left == {done.key: "left: another process finished it (runs.jsonl, 2026-12-18T03:00:00+0000)"}
+    assert not outcome.failures and not (tmp_path / "checkpoints" / done.key).exists()
+
+
+def test_estimators_another_process_trains_are_waited_for(tmp_path, capsys):
+    import threading
+
+    held = _bench_io.claim(tmp_path, "density__pair")
+    threading.Timer(0.5, held.close).start()
+    with _bench_worker._claim_or_wait(str(tmp_path), "density__pair"):
+        assert held.closed
+    assert f"density__pair is being run by pid {os.getpid()}" in capsys.readouterr().err
+
+
 def test_append_survives_a_truncated_last_line(tmp_path):
     path = tmp_path / "runs.jsonl"
     _bench_io.append_record(path, {"key": "a", "final_score": 1.0})

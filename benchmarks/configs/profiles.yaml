@@ -55,7 +55,8 @@ profiles:
       and the 7 imitation runs 13 min (max ADE 6 of them), 20-100 min together (median 30; the 2M-transition
       medium-expert tasks cost most), and the IQL oracle a median 10 min more (7-47 over its 34 runs to
       2026-12-16; d3rlpy, skipped without `make oracle-venv`). The 48 (task, seed) pairs are about 32 h of one
-      such job (48 x ~40 min): run several in the background with --stack-seeds; each resumes where it stopped.
+      such job (48 x ~40 min): run several in the background with --stack-seeds (one --out is fine: a run
+      another process holds is left to it); each resumes where it stopped.
     source: local
     tasks: [gym_mujoco]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
