@@ -1051,7 +1051,7 @@ def commit_summary(records: Records) -> str:
 
 
 def machine_summary(records: Records) -> str:
-    """Which CPUs (and, since 2026-12-17, their numpy / BLAS / torch kernels) and library versions the runs were
+    """Which CPUs (and, since 2026-12-17, their numpy / BLAS / torch / libm kernels) and library versions the runs were
     made with (records carry them since 2026-12-16)."""
     cpus: dict[str, int] = defaultdict(int)
     versions: dict[str, int] = defaultdict(int)
@@ -1059,8 +1059,8 @@ def machine_summary(records: Records) -> str:
         if "machine" in record:
             where = record["machine"]
             kernels = where.get("kernels") or {}  # recorded since 2026-12-17 (sb3_adr.machine)
-            paths = [kernels.get(name) for name in ("numpy_simd", "blas", "torch_cpu")]
-            labels = ("numpy", "BLAS", "torch")
+            paths = [kernels.get(name) for name in ("numpy_simd", "blas", "torch_cpu", "libm")]
+            labels = ("numpy", "BLAS", "torch", "libm")
             kernel_text = "".join(f", {label} {path}" for label, path in zip(labels, paths) if path)
             cpus[f"{where.get('cpu_model')}, {where.get('cpus')} CPUs{kernel_text}"] += 1
         if "versions" in record:

@@ -362,13 +362,14 @@ def test_the_machines_and_libraries_of_the_runs_are_listed_with_counts():
     assert report.machine_summary(records[2:]) == "The runs do not record their machine."
     no_versions = {k: v for k, v in records[0].items() if k != "versions"}
     assert report.machine_summary([no_versions]) == "Machines of the runs (runs each): Xeon, 2 CPUs (1)."
-    # The kernels numpy, its BLAS and torch chose are named where recorded: they explain last-bit differences.
+    # The kernels numpy, its BLAS, torch and the C library chose are named where recorded: they explain last-bit
+    # differences.
     amd = {
         "cpu_model": "AMD EPYC",
         "cpus": 2,
-        "kernels": {"numpy_simd": "X86_V3", "blas": "openblas Haswell", "torch_cpu": "AVX2"},
+        "kernels": {"numpy_simd": "X86_V3", "blas": "openblas Haswell", "torch_cpu": "AVX2", "libm": "glibc 2.36, FMA"},
     }
     assert report.machine_summary([_record("hopper-medium", "bc_all", 0, 1.0, machine=amd), no_versions]) == (
-        "Machines of the runs (runs each): AMD EPYC, 2 CPUs, numpy X86_V3, BLAS openblas Haswell, torch AVX2 (1); "
-        "Xeon, 2 CPUs (1)."
+        "Machines of the runs (runs each): AMD EPYC, 2 CPUs, numpy X86_V3, BLAS openblas Haswell, torch AVX2, "
+        "libm glibc 2.36, FMA (1); Xeon, 2 CPUs (1)."
     )
