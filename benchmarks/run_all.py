@@ -239,20 +239,25 @@ def restrict_plan(plan: Plan, tasks: list[Task]) -> Plan:
 
 
 def drop_finished(plan: Plan, records: list[dict]) -> tuple[Plan, int]:
-    """Remove runs that already have a record (same key) on the same datasets.
+    """Remove runs that already have a record (same key) on the same datasets (as workers do for a record that
+    another process appends later: ``_bench_worker.finished_since_planned``).
 
     A record on other datasets (the task's ids were changed, e.g. to the ``-v1`` of datasets remade from another
     behaviour run) does not count: the run is made again and its new record supersedes the old one in the report
     (the old line stays in runs.jsonl). Other changed settings (a profile's budget edited) keep the record, with a
     warning, so that an edit never starts hours of runs unasked.
     """
-    finished = {record.get("key"): record for record in records}
+    finished: dict[str, list[dict]] = {}
+    for record in records:
+        finished.setdefault(record.get("key"), []).append(record)
     todo = []
     for run in plan.runs:
-        record = finished.get(run.key)
+        earlier = finished.get(run.key, [])
+        current = [record for record in earlier if recorded_on_current_data(record, run.task)]
+        record = current[-1] if current else earlier[-1] if earlier else None
         if record is None:
             todo.append(run)
-        elif not recorded_on_current_data(record, run.task):
+        elif not current:
             print(
                 f"note: {run.key} is finished on {record.get('dataset')} / {record.get('demonstrations')} (n_demos "
                 f"{record.get('n_demos')}); the task now reads {run.task.dataset} / {run.task.demonstrations} "

@@ -248,6 +248,9 @@ def test_a_record_on_other_datasets_is_run_again_other_settings_are_kept(bench, 
     assert "running it again" in capsys.readouterr().err
     assert run_all.drop_finished(plan, [{**same, "n_demos": run.task.n_demos + 1}])[1] == 0  # another D*
     assert run_all.drop_finished(plan, [{"key": run.key, "settings_hash": run.settings_hash}])[1] == 1
+    # a record on the current data counts even when one on other data was appended after it (a late old process)
+    current = {**same, "settings_hash": run.settings_hash}
+    assert run_all.drop_finished(plan, [current, older])[1] == 1
 
 
 def test_a_task_whose_data_changed_under_its_id_is_skipped_with_the_fix(bench, first_run, tmp_path, capsys):
