@@ -61,18 +61,21 @@ def execute(job: DensityJob | RunJob | RunGroup) -> dict[str, Any]:
 
 def _claim_runs(runs: list[RunJob], claims: ExitStack) -> tuple[list[RunJob], dict[str, str]]:
     """The runs this process now holds (until ``claims`` closes) and still has to train; the others, and why."""
-    mine, left = [], {}
+    held, left = [], {}
     for run in runs:
         try:
             claims.enter_context(claim(run.out_dir, run.key))
+            held.append(run)
         except JobTaken as taken:
             left[run.key] = f"left to another process: {taken}"
-            continue
-        finished = finished_since_planned(run)
+    records = read_records(Path(runs[0].out_dir) / "runs.jsonl") if held else []  # read once, after the claims
+    mine = []
+    for run in held:
+        finished = finished_since_planned(run, records)
         if finished is not None:
             left[run.key] = f"left: another process finished it (runs.jsonl, {finished.get('finished_at')})"
-            continue
-        mine.append(run)
+        else:
+            mine.append(run)
     return mine, left
 
 
@@ -85,10 +88,10 @@ def _claim_or_wait(out_dir: str, key: str):
         return claim(out_dir, key, wait=True)
 
 
-def finished_since_planned(run: RunJob) -> dict[str, Any] | None:
-    """The record another process appended for ``run`` on the task's current data after this one read
-    runs.jsonl (the planner dropped the runs that were finished then), or None."""
-    for record in reversed(read_records(Path(run.out_dir) / "runs.jsonl")):
+def finished_since_planned(run: RunJob, records: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The record (of ``records``, runs.jsonl as read now) another process appended for ``run`` on the task's
+    current data after this one planned it (the planner dropped the runs that were finished then), or None."""
+    for record in reversed(records):
         if record.get("key") == run.key and recorded_on_current_data(record, run.task):
             return record
     return None
