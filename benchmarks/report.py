@@ -925,19 +925,32 @@ def _is_oracle(config: Config, name: str) -> bool:
     return role == "oracle" or name.endswith("_oracle")
 
 
-def _oracle_note(config: Config, records: Records) -> str:
+def _oracle_notes(config: Config, records: Records) -> list[str]:
+    """What the oracles in the records are, and which configured oracles have no records here, and why."""
     ran = sorted({r["algorithm"] for r in records if _is_oracle(config, r["algorithm"])})
-    if not ran:
-        return (
-            "- Oracle offline RL with the true rewards (IQL / CQL) is not in these runs (it needs `make oracle-venv`: "
-            "d3rlpy 2.8 pins gymnasium 1.0.0, so it runs in its own environment)."
+    lines = []
+    if ran:
+        names = ", ".join(f"`{name}`" for name in ran)
+        lines.append(
+            f"- {names}: offline RL with the **true rewards** (d3rlpy 2.8 in its own environment, its reproduction "
+            "hyper-parameters, trained on D = D^ u D* with the profile's number of updates), which ADR never sees: "
+            "context, left out of the aggregates and the probabilities of improvement."
         )
-    names = ", ".join(f"`{name}`" for name in ran)
-    return (
-        f"- {names}: offline RL with the **true rewards** (d3rlpy 2.8 in its own environment, its reproduction "
-        "hyper-parameters, trained on D = D^ u D* with the profile's number of updates), which ADR never sees: "
-        "context, left out of the aggregates and the probabilities of improvement."
-    )
+    profiles = sorted({r["profile"] for r in records if r.get("profile") in config.profiles})
+    for name in sorted(n for n in config.algorithms if _is_oracle(config, n) and n not in ran):
+        planned = [p for p in profiles if name in config.profiles[p].algorithms]
+        if planned:
+            why = (
+                f"planned by `{'`, `'.join(planned)}` but not run yet: it needs `make oracle-venv` (d3rlpy 2.8 pins "
+                "gymnasium 1.0.0, so it runs in its own environment)"
+            )
+        else:
+            why = (
+                f"it is in none of the algorithms of their profiles (`{'`, `'.join(profiles)}`); run it with "
+                f"`--algorithms {name}` (docs/getting-started.md, Oracle baselines, gives its cost)"
+            )
+        lines.append(f"- `{name}`, offline RL with the true rewards, is not in these runs: {why}.")
+    return lines
 
 
 def _aggregate_section(config: Config, tasks: dict, img_dir: Path, stem: str, options: argparse.Namespace) -> list[str]:
@@ -1111,7 +1124,7 @@ def results_markdown(
         "it). Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
         "ones): context, not a like-for-like comparison.",
         *_alias_notes(config, records),
-        _oracle_note(config, records),
+        *_oracle_notes(config, records),
         *left_out_note(list(left_out)),
         "",
     ]

@@ -686,6 +686,28 @@ def test_ray_backend_on_a_local_instance(bench, tmp_path):
     assert len(records["adr_upper_bound"]["evaluations"]) == 4
 
 
+@pytest.mark.ray
+def test_ray_backend_joins_an_existing_cluster_by_address(bench, tmp_path):
+    """--address: run_all.py as one more driver of a cluster another process started (here: this test's)."""
+    import subprocess
+
+    ray = pytest.importorskip("ray")
+    cluster = ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        address = cluster.address_info["gcs_address"]
+        args = _args(bench, tmp_path, "--algorithms", "bc_all", "--backend", "ray", "--address", address)
+        driver = subprocess.Popen(
+            [sys.executable, str(BENCH_DIR / "run_all.py"), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
+        output = driver.communicate(timeout=600)[0].decode()
+        assert driver.returncode == 0, output[-3000:]
+        assert "Connecting to existing Ray cluster" in output  # not a local instance of its own
+    finally:
+        ray.shutdown()
+    (record,) = _records(tmp_path)
+    assert record["algorithm"] == "bc_all" and record["pid"] not in {os.getpid(), driver.pid}  # a cluster worker
+
+
 @pytest.mark.parametrize("flag", [[], ["--no-progress"]])
 def test_dataset_makers_show_progress_bars_unless_no_progress(bench, tmp_path, monkeypatch, flag):
     import sb3_adr.datasets.synthetic as synthetic

@@ -202,6 +202,18 @@ def test_records_without_a_key_are_told_apart_by_seed_and_oracles_by_name():
     assert not report._is_oracle(CONFIG, "bc_all")
 
 
+def test_the_report_says_which_configured_oracles_have_no_runs_and_why():
+    with_iql = [_record("t1", "bc_all", 0, 1.0), _record("t1", "iql_oracle", 0, 1.0)]  # profile standard
+    ran, cql = report._oracle_notes(CONFIG, with_iql)
+    assert ran.startswith("- `iql_oracle`: offline RL with the **true rewards**")
+    assert cql.startswith("- `cql_oracle`") and "none of the algorithms of their profiles (`standard`)" in cql
+    cql, iql = report._oracle_notes(CONFIG, with_iql[:1])  # IQL is in the standard profile: planned, not run yet
+    assert cql.startswith("- `cql_oracle`") and "--algorithms cql_oracle" in cql
+    assert iql.startswith("- `iql_oracle`") and "planned by `standard` but not run yet" in iql and "oracle-venv" in iql
+    quick = report._oracle_notes(CONFIG, [_record("t1", "bc_all", 0, 1.0, profile="quick")])
+    assert len(quick) == 2 and all("none of the algorithms of their profiles (`quick`)" in n for n in quick)
+
+
 @pytest.mark.parametrize("alias, target", [("adr_no_dwr", "bc_all")])
 def test_display_names_come_from_same_as_in_the_config(alias, target):
     assert CONFIG.algorithms[alias].same_as == target

@@ -56,7 +56,9 @@ profiles:
       medium-expert tasks cost most), and the IQL oracle a median 10 min more (7-47 over its 34 runs to
       2026-12-16; d3rlpy, skipped without `make oracle-venv`). The 48 (task, seed) pairs are about 32 h of one
       such job (48 x ~40 min): run several in the background with --stack-seeds (one --out is fine: a run
-      another process holds is left to it); each resumes where it stopped.
+      another process holds is left to it); each resumes where it stopped. That is more than the few hours this
+      profile was meant to fit on 2 cores: a task fits them (1-2.5 h for its 32 runs), the 12 tasks do not; the
+      budget was kept so that the runs already recorded stay comparable.
     source: local
     tasks: [gym_mujoco]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
@@ -80,3 +82,18 @@ profiles:
     updates: 500000
     eval_every: 500
     eval_episodes: 10
+
+  oracle_cost:
+    description: >-
+      A timing, not a result: 1000 updates of each oracle on walker2d-medium-expert (local -v2 datasets), one
+      seed, to measure what an update costs (`(wall_s - eval_wall_s) / updates` in runs.jsonl; run both at once
+      with --jobs 2 so that they share the machine alike). docs/getting-started.md, Oracle baselines.
+    source: local
+    tasks: [walker2d-medium-expert]
+    algorithms: [iql_oracle, cql_oracle]
+    seeds: [0]
+    density_steps: 1000  # unused: the oracles train no density estimator
+    updates: 1000
+    eval_every: 500
+    eval_episodes: 2
+    final_window: 2
