@@ -227,6 +227,20 @@ def test_the_main_jobs_output_folder_ships_without_records():
     assert listed.stdout == "", "results/runs.jsonl is committed: make run would find its runs finished"
 
 
+def test_virtual_environments_linked_into_a_checkout_are_ignored(tmp_path):
+    """A second worktree that links the first's ``.venv`` / ``.venv-oracle`` (``ln -s``) must not commit the links:
+    git overwrites ignored files, so merging such a commit replaces the first checkout's environment by a link."""
+    import subprocess
+
+    shutil.copy(BENCH_DIR.parent / ".gitignore", tmp_path / ".gitignore")
+    if subprocess.run(["git", "init", "-q", str(tmp_path)], capture_output=True).returncode != 0:
+        pytest.skip("no git")
+    for name in (".venv", ".venv-oracle"):
+        (tmp_path / name).symlink_to(tmp_path / "elsewhere" / name)
+    untracked = subprocess.run(["git", "status", "--porcelain"], cwd=tmp_path, capture_output=True, text=True).stdout
+    assert untracked.split() == ["??", ".gitignore"]
+
+
 def test_rerun_skips_finished_runs(bench, first_run, capsys):
     lines_before = (first_run / "runs.jsonl").read_text().count("\n")
     assert run_all.main(_args(bench, first_run, "--algorithms", *ALGORITHMS)) == 0
