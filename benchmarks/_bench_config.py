@@ -24,7 +24,7 @@ NON_SUITE_FILES = {"profiles.yaml", "algorithms.yaml", "published.yaml"}
 _OBJECTIVES_WITHOUT_DENSITY = {"unweighted"}
 # What trains an algorithm: sb3_adr's ADR, or d3rlpy in its own virtual environment (_bench_oracle.py).
 ENGINES = ("sb3_adr", "d3rlpy")
-# The task domains the d3rlpy engine can run (Box observations, envs of plain gymnasium[mujoco]).
+# The task domains the d3rlpy engine can run: envs of plain gymnasium[mujoco] (no gymnasium-robotics there).
 ORACLE_DOMAINS = ("gym_mujoco",)
 
 

@@ -45,7 +45,8 @@ bc_demos:
 # appendix, OOD analysis), through d3rlpy 2.8 in its own virtual environment (`make oracle-venv`: d3rlpy pins
 # gymnasium 1.0.0); run_all.py skips them, saying so, when that environment is missing. Hyper-parameters are
 # d3rlpy's reproduction settings for D4RL locomotion (not tuned here); the budget (updates, evaluations) is the
-# profile's, like every other algorithm's. Box observations only: the Gym-MuJoCo tasks.
+# profile's, like every other algorithm's. Gym-MuJoCo tasks only: the oracle environment has no gymnasium-robotics
+# (Adroit, Kitchen), and its evaluation records no success rate.
 iql_oracle:
   label: IQL (oracle, true rewards; d3rlpy)
   role: oracle
@@ -62,9 +63,9 @@ iql_oracle:
     return_based_reward_multiplier: 1000.0  # rewards scaled by 1000 / (max - min episode return), as d3rlpy does
     cosine_actor_lr: true                    # actor learning rate cosine-annealed over the profile's updates
 cql_oracle:
-  # Not in the standard profile: about 0.4 s per update on this project's 2-core machine in a short timing
-  # during development (IQL: 0.03 s, the median of its standard runs), i.e. over 2 hours per run at the standard
-  # budget. Select it with --algorithms cql_oracle where a GPU is at hand.
+  # In no profile: 0.215 s per update against IQL's 0.044 s in the same `oracle_cost` run (2026-12-18, 2-core
+  # Intel Xeon; results/oracle_cost/runs.jsonl), about 72 min per run at the standard budget, 58 h for its 48
+  # runs. Select it with --algorithms cql_oracle where the time (or a GPU) is there.
   label: CQL (oracle, true rewards; d3rlpy)
   role: oracle
   engine: d3rlpy
