@@ -941,13 +941,14 @@ def _oracle_notes(config: Config, records: Records) -> list[str]:
         planned = [p for p in profiles if name in config.profiles[p].algorithms]
         if planned:
             why = (
-                f"planned by `{'`, `'.join(planned)}` but not run yet: it needs `make oracle-venv` (d3rlpy 2.8 pins "
-                "gymnasium 1.0.0, so it runs in its own environment)"
+                f"planned by `{'`, `'.join(planned)}` but with no runs yet (run_all.py skips it without `make "
+                "oracle-venv`: d3rlpy 2.8 pins gymnasium 1.0.0, so it runs in its own environment)"
             )
         else:
+            where = f" (`{'`, `'.join(profiles)}`)" if profiles else ""
             why = (
-                f"it is in none of the algorithms of their profiles (`{'`, `'.join(profiles)}`); run it with "
-                f"`--algorithms {name}` (docs/getting-started.md, Oracle baselines, gives its cost)"
+                f"it is in none of the algorithms of their profiles{where}; run it with `--algorithms {name}` "
+                "(docs/getting-started.md, Oracle baselines, gives its cost)"
             )
         lines.append(f"- `{name}`, offline RL with the true rewards, is not in these runs: {why}.")
     return lines

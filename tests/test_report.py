@@ -209,9 +209,12 @@ def test_the_report_says_which_configured_oracles_have_no_runs_and_why():
     assert cql.startswith("- `cql_oracle`") and "none of the algorithms of their profiles (`standard`)" in cql
     cql, iql = report._oracle_notes(CONFIG, with_iql[:1])  # IQL is in the standard profile: planned, not run yet
     assert cql.startswith("- `cql_oracle`") and "--algorithms cql_oracle" in cql
-    assert iql.startswith("- `iql_oracle`") and "planned by `standard` but not run yet" in iql and "oracle-venv" in iql
+    assert iql.startswith("- `iql_oracle`") and "planned by `standard` but with no runs yet" in iql
+    assert "oracle-venv" in iql
     quick = report._oracle_notes(CONFIG, [_record("t1", "bc_all", 0, 1.0, profile="quick")])
     assert len(quick) == 2 and all("none of the algorithms of their profiles (`quick`)" in n for n in quick)
+    elsewhere = report._oracle_notes(CONFIG, [_record("t1", "bc_all", 0, 1.0, profile="not-in-this-config")])
+    assert all("of their profiles; run it with" in n for n in elsewhere)
 
 
 @pytest.mark.parametrize("alias, target", [("adr_no_dwr", "bc_all")])
