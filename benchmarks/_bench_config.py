@@ -163,6 +163,12 @@ class Config:
     def sources(self) -> list[str]:
         return sorted({source for _, source in self.tasks})
 
+    @property
+    def adr_algorithms(self) -> tuple[str, ...]:
+        """The algorithms of role ``adr``, in the order of algorithms.yaml: the report compares each with every
+        other algorithm (findings, probabilities of improvement) and draws the t-SNE from the first."""
+        return tuple(name for name, algorithm in self.algorithms.items() if algorithm.role == "adr")
+
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:

@@ -42,7 +42,6 @@ from _bench_io import atomic_write_text, machine, read_records
 
 from sb3_adr.cli import DefaultsHelpFormatter
 
-ADR_ALGORITHMS = ("adr_upper_bound", "adr_density_ratio")  # compared with every other algorithm
 MAX_LABEL = "max over training (paper's protocol)"
 Records = list[dict[str, Any]]
 GroupKey = tuple[str, str, str]  # (profile, source, budget as canonical JSON)
@@ -448,21 +447,17 @@ def aggregates(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> 
     }
 
 
-def improvements(matrices: dict[str, np.ndarray], reps: int, engine: Callable) -> list[tuple[str, str, tuple]]:
-    """P(X > Y) with a 95% CI, for X in the ADR algorithms and every other algorithm Y (two ADR algorithms are
+def improvements(
+    matrices: dict[str, np.ndarray], reps: int, engine: Callable, adr: Sequence[str]
+) -> list[tuple[str, str, tuple]]:
+    """P(X > Y) with a 95% CI, for X in the ``adr`` algorithms and every other algorithm Y (two ADR algorithms are
     compared once: P(Y > X) is 1 - P(X > Y))."""
     from rliable import metrics
 
     def compared(x: str, y: str) -> bool:
-        return y != x and not (y in ADR_ALGORITHMS and ADR_ALGORITHMS.index(y) < ADR_ALGORITHMS.index(x))
+        return y != x and not (y in adr and adr.index(y) < adr.index(x))
 
-    pairs = {
-        f"{x},{y}": (matrices[x], matrices[y])
-        for x in ADR_ALGORITHMS
-        if x in matrices
-        for y in matrices
-        if compared(x, y)
-    }
+    pairs = {f"{x},{y}": (matrices[x], matrices[y]) for x in adr if x in matrices for y in matrices if compared(x, y)}
     if not pairs:
         return []
     points, intervals = engine(pairs, metrics.probability_of_improvement, reps)
@@ -566,9 +561,9 @@ def _first_actions(out_dir: Path, records: Records) -> tuple[dict[str, Any], Any
     return next(((r, actions) for r in records if (actions := _actions(out_dir, r)) is not None), None)
 
 
-def _adr_actions_files_missing(out_dir: Path, tasks: dict[str, dict[str, Records]]) -> bool:
+def _adr_actions_files_missing(config: Config, out_dir: Path, tasks: dict[str, dict[str, Records]]) -> bool:
     """Whether the t-SNE figure is missing for want of files: ADR runs that name an actions file, none there."""
-    adr_runs = [r for algorithms in tasks.values() for a in ADR_ALGORITHMS for r in algorithms.get(a, [])]
+    adr_runs = [r for algorithms in tasks.values() for a in config.adr_algorithms for r in algorithms.get(a, [])]
     named = [r for r in adr_runs if "actions_file" in r]
     return bool(named) and _first_actions(out_dir, named) is None
 
@@ -578,7 +573,7 @@ def _tsne_groups(
 ) -> dict[str, np.ndarray] | None:
     """Expert actions and the actions of ADR (and BC on D) on the same expert states, for one seed: the first ADR
     run whose actions file is there."""
-    adr = next((a for a in ADR_ALGORITHMS if a in algorithms), None)
+    adr = next((a for a in config.adr_algorithms if a in algorithms), None)
     if adr is None:
         return None
     found = _first_actions(out_dir, algorithms[adr])
@@ -694,13 +689,13 @@ def findings(config: Config, tasks: dict[str, dict[str, Records]], oracles: Sequ
     imitation = {task: {a: r for a, r in algorithms.items() if a not in oracles} for task, algorithms in tasks.items()}
     lines = [
         sentence
-        for adr in ADR_ALGORITHMS
+        for adr in config.adr_algorithms
         for baseline in ("bc_all", "bc_demos")
         if (sentence := _comparison(config, imitation, adr, baseline)) is not None
     ]
     lines += [
         sentence.replace(f"`{oracle}`", f"`{oracle}` (oracle: true rewards)")
-        for adr in ADR_ALGORITHMS
+        for adr in config.adr_algorithms
         for oracle in oracles
         if (sentence := _comparison(config, tasks, adr, oracle)) is not None
     ]
@@ -786,7 +781,7 @@ def _group_section(
             f"![actions t-SNE](img/actions_tsne_{stem}.png)",
             "",
         ]
-    elif _adr_actions_files_missing(out_dir, tasks):
+    elif _adr_actions_files_missing(config, out_dir, tasks):
         lines += [
             "### Actions on the expert states (the paper's Figure 2 analogue)",
             "",
@@ -992,7 +987,7 @@ def _aggregate_block(
     matrices = score_matrices(tasks, task_names, seeds)
     matrices = {name: matrices[name] for name in algorithm_order(config, set(matrices))}
     aggregated = aggregates(matrices, reps, engine)
-    improved = improvements(matrices, reps, engine)
+    improved = improvements(matrices, reps, engine, config.adr_algorithms)
     plot_aggregates(config, aggregated, improved, path, len(seeds))
     in_block = len(matrices) * len(task_names) * len(seeds)
     left_out = sum(len(runs) for algorithms in tasks.values() for runs in algorithms.values()) - in_block

@@ -7,6 +7,7 @@ reads. The end-to-end report (figures, paper numbers, oracles) is tested in test
 from __future__ import annotations
 
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -268,12 +269,29 @@ def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
     matrices = {
         name: np.full((2, 2), float(i)) for i, name in enumerate(["adr_upper_bound", "adr_density_ratio", "bc_all"])
     }
-    pairs = [(x, y) for x, y, _ in report.improvements(matrices, 20, report.interval_engine()[1])]
+    engine = report.interval_engine()[1]
+    pairs = [(x, y) for x, y, _ in report.improvements(matrices, 20, engine, CONFIG.adr_algorithms)]
     assert pairs == [
         ("adr_upper_bound", "adr_density_ratio"),
         ("adr_upper_bound", "bc_all"),
         ("adr_density_ratio", "bc_all"),
     ]
+
+
+def test_the_algorithms_compared_as_adr_are_those_of_role_adr_in_the_config(tmp_path):
+    assert CONFIG.adr_algorithms == ("adr_upper_bound", "adr_density_ratio")  # algorithms.yaml's order
+    shutil.copytree(_bench_config.CONFIG_DIR, tmp_path / "configs")
+    algorithms = tmp_path / "configs" / "algorithms.yaml"
+    text = algorithms.read_text()
+    weighted = "adr_weighted:\n  label: ADR, weighted (Eq. 9)\n  role: ablation"
+    assert weighted in text
+    algorithms.write_text(text.replace(weighted, weighted.replace("ablation", "adr")))
+    config = _bench_config.load_config(tmp_path / "configs")
+    assert config.adr_algorithms == ("adr_upper_bound", "adr_weighted", "adr_density_ratio")
+    tasks = {"t1": {a: [_record("t1", a, 0, score)] for a, score in [("adr_weighted", 5.0), ("bc_all", 4.0)]}}
+    assert any(
+        line.startswith("- `adr_weighted` has a higher mean final score") for line in report.findings(config, tasks)
+    )
 
 
 def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data():
