@@ -857,11 +857,13 @@ def test_an_interrupted_pool_stops_its_workers_instead_of_waiting_for_them():
     while not executor.pool._processes or not future.running():
         time.sleep(0.1)
     workers = list(executor.pool._processes.values())
-    start = time.time()
+    deadline = time.time() + 15  # the job sleeps 60 s: only a stopped worker is gone by then
     executor.shutdown(interrupted=True)
-    for worker in workers:
-        worker.join(10)
-    assert time.time() - start < 15 and not any(worker.is_alive() for worker in workers)
+    # Poll instead of joining once: the pool's manager thread reaps the stopped workers too, and a worker it has
+    # reaped but whose exit code it has not yet stored reads as alive here (a join returns at once, ECHILD).
+    while any(worker.is_alive() for worker in workers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not any(worker.is_alive() for worker in workers)
 
 
 def test_oracle_runs_only_on_their_domains_never_stacked_and_keep_adr_hashes(bench):
