@@ -303,6 +303,24 @@ def _read_algorithms(path: Path) -> dict[str, Algorithm]:
     return algorithms
 
 
+def _read_published(path: Path) -> dict[str, Any]:
+    """published.yaml, with its ``other_methods`` tables checked: a row must have one number (or null) per column,
+    or the report would put a number under another method's name."""
+    published = _read_yaml(path)
+    for name, table in (published.get("other_methods") or {}).items():
+        if not isinstance(table, dict) or not {"caption", "columns", "rows"} <= set(table):
+            raise ConfigError(f"{path}: other_methods.{name} needs `caption`, `columns` and `rows`.")
+        for task, values in table["rows"].items():
+            if not isinstance(values, list) or len(values) != len(table["columns"]):
+                raise ConfigError(
+                    f"{path}: other_methods.{name}.rows.{task} needs one value per column "
+                    f"({len(table['columns'])}: {table['columns']}; null where the paper prints none)."
+                )
+            if not all(value is None or isinstance(value, (int, float)) for value in values):
+                raise ConfigError(f"{path}: other_methods.{name}.rows.{task}: numbers or null only, got {values}.")
+    return published
+
+
 def load_config(config_dir: str | Path = CONFIG_DIR, extra_suites: list[str | Path] | tuple = ()) -> Config:
     """Read every task list, the profiles, the algorithms and the published numbers.
 
@@ -319,7 +337,7 @@ def load_config(config_dir: str | Path = CONFIG_DIR, extra_suites: list[str | Pa
         suites=suites,
         profiles=_read_profiles(config_dir / "profiles.yaml"),
         algorithms=_read_algorithms(config_dir / "algorithms.yaml"),
-        published=_read_yaml(published_path) if published_path.exists() else {},
+        published=_read_published(published_path) if published_path.exists() else {},
     )
     for profile in config.profiles.values():
         unknown = sorted(set(profile.algorithms) - set(config.algorithms))

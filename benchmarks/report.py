@@ -715,6 +715,50 @@ def findings(config: Config, tasks: dict[str, dict[str, Records]], oracles: Sequ
     return lines
 
 
+def _as_printed(value: float | None) -> str:
+    """A number of the paper's tables as it prints them: one decimal, two where it gives two, "-" for none."""
+    if value is None:
+        return "-"
+    return f"{value:.1f}" if round(value, 1) == value else f"{value:.2f}"
+
+
+def paper_tables(config: Config, source: str, tasks: dict[str, dict[str, Records]]) -> list[str]:
+    """The paper's result tables cut to the tasks of these runs: its other methods' numbers (published.yaml's
+    ``other_methods``), its ADR, and our ADR with the paper's objective, under its protocol (max over training)
+    and ours (final score). Without these columns a reader cannot see where ADR's numbers stand in the paper."""
+    lines: list[str] = []
+    for table in config.published.get("other_methods", {}).values():
+        rows = [task for task in tasks if task in table["rows"]]
+        if not rows:
+            continue
+        header = ["task", *table["columns"], "paper ADR", f"ours: ADR, {MAX_LABEL}", "ours: ADR, final score"]
+        lines += [f"From {table['caption']}:", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for task in rows:
+            paper = published(config, task)
+            ours = tasks[task].get(paper_objective_algorithm(config, source, task), [])
+            cells = [_as_printed(value) for value in table["rows"][task]]
+            cells.append(f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper else "-")
+            cells += [mean_std([r["max_score"] for r in ours]), mean_std([r["final_score"] for r in ours])]
+            lines.append("| " + " | ".join([task, *cells]) + " |")
+        lines.append("")
+    if not lines:
+        return []
+    weighted = [task for task in tasks if paper_objective_algorithm(config, source, task) == "adr_weighted"]
+    objective = "`adr_upper_bound`" + (
+        f" (`adr_weighted` on {', '.join(weighted)}, where the paper used that objective)" if weighted else ""
+    )
+    return [
+        "### The paper's tables, with ours beside them",
+        "",
+        f"Ours: ADR = {objective}, mean ± std over seeds. The paper's numbers were measured on the D4RL v2 "
+        "datasets and envs, ours on the datasets of the per-task sections, and the paper's ADR column is a max over "
+        "training: compare ours under the same protocol (max over training), and read the rest as context, not "
+        "as a ranking.",
+        "",
+        *lines,
+    ]
+
+
 def _in_config_order(config: Config, source: str, tasks: dict[str, dict[str, Records]]) -> dict:
     """Tasks in the order of the config's task lists (hopper's three, then halfcheetah's, ...), not in the order
     their first runs happened to finish; tasks the config does not list come last, as they came."""
@@ -761,6 +805,7 @@ def _group_section(
         "",
         *overview_table(config, tasks, key="max_score"),
         "",
+        *paper_tables(config, source, tasks),
         "### What the numbers say",
         "",
         *_superseded_note(superseded),
@@ -786,8 +831,9 @@ def _group_section(
             "### Actions on the expert states (the paper's Figure 2 analogue)",
             "",
             f"Not drawn: it needs the ADR runs' actions files (`actions/*.npz` beside the runs.jsonl that "
-            f"run_all.py wrote; not committed, so a fresh clone or another machine has none), and none of them is "
-            f"in `{out_dir}/actions/`. Run the report on run_all.py's own output folder to draw it.",
+            f"run_all.py wrote), and none of them is in `{out_dir}/actions/`. They are committed with the records "
+            "since 2026-12-18; runs made before have them only on the machine that made them. Run the report on "
+            "run_all.py's own output folder to draw it.",
             "",
         ]
     lines += ["### Per task", ""]
@@ -1118,7 +1164,8 @@ def results_markdown(
         "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
         "training, ± the paper's std over its seeds (a population std, ddof=0, as its own all-seeds table gives "
         "it). Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
-        "ones): context, not a like-for-like comparison.",
+        "ones): context, not a like-for-like comparison. Each section's \"The paper's tables\" adds the paper's "
+        "other methods (ORIL, DemoDICE, CEIL ...; BC and the oracles on Adroit / Kitchen), as it prints them.",
         *_alias_notes(config, records),
         *_oracle_notes(config, records),
         *left_out_note(list(left_out)),

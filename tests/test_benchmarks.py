@@ -241,6 +241,25 @@ def test_virtual_environments_linked_into_a_checkout_are_ignored(tmp_path):
     assert untracked.split() == ["??", ".gitignore"]
 
 
+def test_the_records_and_action_samples_of_results_are_committed_the_rest_is_not(tmp_path):
+    """runs.jsonl and actions/*.npz (the t-SNE's input, ~20-45 KB a run) go into git, so a clone can redraw every
+    figure; checkpoints, density estimators and locks stay out."""
+    import subprocess
+
+    shutil.copy(BENCH_DIR.parent / ".gitignore", tmp_path / ".gitignore")
+    if subprocess.run(["git", "init", "-q", str(tmp_path)], capture_output=True).returncode != 0:
+        pytest.skip("no git")
+    kept = ["results/standard/runs.jsonl", "results/standard/actions/standard__local__t__bc_all__s0.npz"]
+    dropped = ["results/standard/checkpoints/k.zip", "results/standard/density/k.weights.pt", "results/x/locks/k"]
+    for name in kept + dropped:
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    listed = subprocess.run(
+        ["git", "ls-files", "--others", "--exclude-standard"], cwd=tmp_path, capture_output=True, text=True
+    ).stdout.split()
+    assert sorted(listed) == sorted([".gitignore", *kept])
+
+
 def test_rerun_skips_finished_runs(bench, first_run, capsys):
     lines_before = (first_run / "runs.jsonl").read_text().count("\n")
     assert run_all.main(_args(bench, first_run, "--algorithms", *ALGORITHMS)) == 0

@@ -406,3 +406,60 @@ def test_the_machines_and_libraries_of_the_runs_are_listed_with_counts():
         "Machines of the runs (runs each): AMD EPYC, 2 CPUs, numpy X86_V3, BLAS openblas Haswell, torch AVX2, "
         "libm glibc 2.36, FMA (1); Xeon, 2 CPUs (1)."
     )
+
+
+def test_the_papers_tables_put_its_other_methods_and_its_adr_beside_ours():
+    records = [_record("hopper-medium", "adr_upper_bound", s, 40.0 + s) for s in (0, 2)]
+    records += [_record("halfcheetah-medium-replay", a, 0, 3.0) for a in ("adr_upper_bound", "adr_weighted")]
+    records[-1]["max_score"] = 12.5  # the weighted run: the paper's objective on this task
+    records.append(_record("t1", "adr_upper_bound", 0, 1.0))  # in none of the paper's tables: no row
+    text = "\n".join(report.paper_tables(CONFIG, "local", _tasks(records)))
+    header = "| task | ORIL (TD3+BC) | SQIL (TD3+BC) | IQ-Learn | ValueDICE | DemoDICE | SMODICE | CEIL | paper ADR |"
+    assert header in text and "| t1 |" not in text and "IQL (OTR)" not in text  # no Adroit / Kitchen task run
+    # the paper's row as printed, its ADR, ours under its protocol (max: final + 1) and ours (final)
+    assert (
+        "| hopper-medium | 42.1 | 45.2 | 17.2 | 59.8 | 50.2 | 54.1 | 94.5 | 69.0 ± 1.1 | 42.0 ± 1.4 | 41.0 ± 1.4 |"
+        in text
+    )
+    assert (
+        "| halfcheetah-medium-replay | 2.7 | 15.7 | 4.8 | 0.9 | 38.7 | 38.4 | 43.3 | 39.2 ± 0.1 | 12.5 | 3.0 |" in text
+    )
+    assert "`adr_weighted` on halfcheetah-medium-replay" in text
+    kitchen = "\n".join(
+        report.paper_tables(CONFIG, "local", _tasks([_record("kitchen-mixed", "adr_upper_bound", 0, 9.0)]))
+    )
+    assert (
+        "Kostrikov" in kitchen
+        and "| kitchen-mixed | 51.5 | 51.0 | 51.0 | 50.0 | - | 87.5 ± 1.8 | 10.0 | 9.0 |" in kitchen
+    )
+    assert report.paper_tables(CONFIG, "local", _tasks([_record("t1", "adr_upper_bound", 0, 1.0)])) == []
+
+
+# The totals the paper prints under each column of its two result tables (tasks summed, totals), to check
+# published.yaml's transcription of the rows; its Kitchen total of BC is printed 104.5 but its rows sum to 154.5
+# (as its Kitchen & Adroit total, 259, says).
+PAPER_TOTALS = {
+    "gym_mujoco": [(("hopper", "halfcheetah", "walker2d", "ant"), [408.8, 192, 169.2, 316.9, 751.2, 724.7, 912.5])],
+    "adroit_kitchen": [
+        (("door", "hammer", "pen", "relocate"), [104.5, 93.6, 118.1, 122.2, 153.3]),
+        (("kitchen",), [154.5, 144.6, 159.8, 150.0]),  # IQL (CLUE): no Kitchen numbers
+    ],
+}
+
+
+@pytest.mark.parametrize("table", sorted(PAPER_TOTALS))
+def test_the_papers_other_methods_are_transcribed_to_its_printed_totals(table):
+    rows = CONFIG.published["other_methods"][table]["rows"]
+    for domains, totals in PAPER_TOTALS[table]:
+        chosen = [values for task, values in rows.items() if task.split("-")[0] in domains]
+        sums = [sum(values[column] for values in chosen) for column in range(len(totals))]
+        np.testing.assert_allclose(sums, totals, atol=0.11)  # the paper rounds its totals to one decimal
+
+
+def test_an_other_methods_row_of_the_wrong_length_is_a_config_error_naming_it(tmp_path):
+    config_dir = tmp_path / "configs"
+    shutil.copytree(Path(report.__file__).parent / "configs", config_dir)
+    path = config_dir / "published.yaml"
+    path.write_text(path.read_text().replace("door-cloned: [0.0, 0.4, 1.6, 0.01, 0.02]", "door-cloned: [0.0, 0.4]"))
+    with pytest.raises(_bench_config.ConfigError, match=r"other_methods\.adroit_kitchen\.rows\.door-cloned.*5"):
+        _bench_config.load_config(config_dir)
