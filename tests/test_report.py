@@ -279,19 +279,20 @@ def test_probabilities_of_improvement_compare_two_adr_algorithms_once():
 
 
 def test_the_algorithms_compared_as_adr_are_those_of_role_adr_in_the_config(tmp_path):
-    assert CONFIG.adr_algorithms == ("adr_upper_bound", "adr_density_ratio")  # algorithms.yaml's order
+    # the three ADR objectives, in algorithms.yaml's order
+    assert CONFIG.adr_algorithms == ("adr_upper_bound", "adr_weighted", "adr_density_ratio")
+    tasks = {"t1": {a: [_record("t1", a, 0, score)] for a, score in [("adr_weighted", 5.0), ("bc_all", 4.0)]}}
+    compared = "- `adr_weighted` has a higher mean final score"
+    assert any(line.startswith(compared) for line in report.findings(CONFIG, tasks))
     shutil.copytree(_bench_config.CONFIG_DIR, tmp_path / "configs")
     algorithms = tmp_path / "configs" / "algorithms.yaml"
     text = algorithms.read_text()
-    weighted = "adr_weighted:\n  label: ADR, weighted (Eq. 9)\n  role: ablation"
+    weighted = "adr_weighted:\n  label: ADR, weighted (Eq. 9)\n  role: adr"
     assert weighted in text
-    algorithms.write_text(text.replace(weighted, weighted.replace("ablation", "adr")))
+    algorithms.write_text(text.replace(weighted, weighted.replace("role: adr", "role: ablation")))
     config = _bench_config.load_config(tmp_path / "configs")
-    assert config.adr_algorithms == ("adr_upper_bound", "adr_weighted", "adr_density_ratio")
-    tasks = {"t1": {a: [_record("t1", a, 0, score)] for a, score in [("adr_weighted", 5.0), ("bc_all", 4.0)]}}
-    assert any(
-        line.startswith("- `adr_weighted` has a higher mean final score") for line in report.findings(config, tasks)
-    )
+    assert config.adr_algorithms == ("adr_upper_bound", "adr_density_ratio")
+    assert not any(line.startswith(compared) for line in report.findings(config, tasks))
 
 
 def test_a_task_run_again_on_remade_datasets_shows_only_the_runs_on_the_new_data():

@@ -10,7 +10,7 @@ adr_upper_bound:
   objective: upper_bound
 adr_weighted:
   label: ADR, weighted (Eq. 9)
-  role: ablation
+  role: adr
   objective: weighted
 adr_density_ratio:
   label: ADR, sign-consistent density ratio
