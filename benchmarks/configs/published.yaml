@@ -42,7 +42,7 @@ adr_final_from_logs:
   kitchen-partial: 61.8
 # The other columns of those two tables, as the paper prints them (means without std, D4RL v2 data), in its column
 # order; null where it prints "-". report.py puts them beside its ADR and ours, per task. The paper's own totals
-# check this transcription (tests/test_benchmarks.py); they agree but for its Kitchen total of BC, printed 104.5
+# check this transcription (tests/test_report.py); they agree but for its Kitchen total of BC, printed 104.5
 # where its three rows sum to 154.5 (its Kitchen & Adroit total, 259, uses 154.5).
 other_methods:
   gym_mujoco:
