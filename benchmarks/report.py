@@ -750,7 +750,7 @@ def paper_tables(config: Config, source: str, tasks: dict[str, dict[str, Records
     return [
         "### The paper's tables, with ours beside them",
         "",
-        f"Ours: ADR = {objective}, mean ± std over seeds. The paper's numbers were measured on the D4RL v2 "
+        f"Ours: ADR = {objective}, mean ± std over seeds. The paper's numbers were measured on D4RL's "
         "datasets and envs, ours on the datasets of the per-task sections, and the paper's ADR column is a max over "
         "training: compare ours under the same protocol (max over training), and read the rest as context, not "
         "as a ranking.",
@@ -1161,11 +1161,12 @@ def results_markdown(
         "Budget line); the learning curves show the mean ± sample std over seeds.",
         f"- **{MAX_LABEL}** = the maximum over all evaluations of a run (what the paper's tables average): an "
         "optimistic number, shown only as a secondary column (docs/index.md, Honesty notes).",
-        "- **Paper ADR (published)** = the paper's numbers, measured on the D4RL v2 datasets and envs as maxima over "
-        "training, ± the paper's std over its seeds (a population std, ddof=0, as its own all-seeds table gives "
-        "it). Our datasets are not D4RL's (local remakes with the D4RL recipe, or the embedded / synthetic "
-        "ones): context, not a like-for-like comparison. Each section's \"The paper's tables\" adds the paper's "
-        "other methods (ORIL, DemoDICE, CEIL ...; BC and the oracles on Adroit / Kitchen), as it prints them.",
+        "- **Paper ADR (published)** = the paper's numbers, measured on D4RL's datasets and envs (it names no "
+        "versions) as maxima over training, ± the paper's std over its seeds (a population std, ddof=0, as its "
+        "own all-seeds table gives it). Our datasets are not D4RL's (local remakes with the D4RL recipe, or the "
+        "embedded / synthetic ones): context, not a like-for-like comparison. Each section's \"The paper's tables\""
+        " adds the paper's other methods (ORIL, DemoDICE, CEIL ...; BC and the oracles on Adroit / Kitchen), as "
+        "it prints them.",
         *_alias_notes(config, records),
         *_oracle_notes(config, records),
         *left_out_note(list(left_out)),

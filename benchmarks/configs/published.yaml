@@ -1,12 +1,12 @@
 # The paper's published ADR numbers (mean +- population std, ddof=0, over seeds {0, 2, 4, 6}), from
 # /work/shared/paper/adr_paper.tex:
 # Table "Experimental results of Gym-Mujoco domain" (LfD(5)) and Table "Experimental results of Kitchen and
-# Androits domains" (LfD(1)). Measured on the D4RL v2 datasets and envs, and each seed's value is the MAXIMUM
-# normalised score seen during training (Table "Experimental results from All seeds": "the value of each seed is
-# obtained by returning the maximum value"). Our data are not D4RL's and our headline is the final score:
-# these numbers are context, not a target. The objective behind each is the task's paper_objective.
+# Androits domains" (LfD(1)). Measured on D4RL's datasets and envs (the paper names no versions), and each seed's
+# value is the MAXIMUM normalised score seen during training (Table "Experimental results from All seeds": "the
+# value of each seed is obtained by returning the maximum value"). Our data are not D4RL's and our headline is the
+# final score: these numbers are context, not a target. The objective behind each is the task's paper_objective.
 source: adr_paper.tex
-protocol: max over training (up to 1000 evaluations), D4RL v2 data
+protocol: max over training (up to 1000 evaluations), D4RL data
 adr:
   hopper-medium-expert: [109.1, 3.2]
   halfcheetah-medium-expert: [74.3, 2.1]
@@ -40,15 +40,15 @@ adr_final_from_logs:
   pen-cloned: 44.3
   kitchen-mixed: 63.2
   kitchen-partial: 61.8
-# The other columns of those two tables, as the paper prints them (means without std, D4RL v2 data), in its column
+# The other columns of those two tables, as the paper prints them (means without std, D4RL data), in its column
 # order; null where it prints "-". report.py puts them beside its ADR and ours, per task. The paper's own totals
 # check this transcription (tests/test_report.py); they agree but for its Kitchen total of BC, printed 104.5
 # where its three rows sum to 154.5 (its Kitchen & Adroit total, 259, uses 154.5).
 other_methods:
   gym_mujoco:
     caption: >-
-      the paper's Table "Experimental results of Gym-Mujoco domain" (LfD(5)); it does not say whether it ran these
-      methods or quoted them, nor with which protocol
+      the paper's Table "Experimental results of Gym-Mujoco domain" (LfD(5)); its appendix says that "the
+      majority" of these are cited from CEIL (Liu et al. 2023), without saying which, or by which protocol
     columns: [ORIL (TD3+BC), SQIL (TD3+BC), IQ-Learn, ValueDICE, DemoDICE, SMODICE, CEIL]
     rows:
       hopper-medium-expert: [51.2, 5.9, 21.7, 72.6, 63.7, 64.7, 80.8]
@@ -65,9 +65,10 @@ other_methods:
       ant-medium-replay: [24.5, 23.6, 27.2, 32.7, 68.8, 69.7, 101.4]
   adroit_kitchen:
     caption: >-
-      the paper's Table "Experimental results of Kitchen and Androits domains" (LfD(1)); BC (on all of D), CQL and
-      IQL with the true rewards (oracle) quoted from Kostrikov et al. 2021 (the IQL paper), IQL (OTR) from Luo et
-      al. 2023; IQL (CLUE)'s source is not given
+      the paper's Table "Experimental results of Kitchen and Androits domains" (LfD(1)); by its caption and
+      appendix: BC and IQL with the true rewards (oracle) quoted from Kostrikov et al. 2021 (the IQL paper), CQL
+      (oracle) from that paper too (caption) or from Kumar et al. 2020 (appendix), IQL (OTR) on Adroit from Luo et
+      al. 2023 and on Kitchen from the authors' run of OTR's official code, IQL (CLUE) from Liu et al. 2023
     columns: [BC, CQL (oracle), IQL (oracle), IQL (OTR), IQL (CLUE)]
     rows:
       door-cloned: [0.0, 0.4, 1.6, 0.01, 0.02]
