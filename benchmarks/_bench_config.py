@@ -308,8 +308,12 @@ def _read_published(path: Path) -> dict[str, Any]:
     or the report would put a number under another method's name."""
     published = _read_yaml(path)
     for name, table in (published.get("other_methods") or {}).items():
-        if not isinstance(table, dict) or not {"caption", "columns", "rows"} <= set(table):
-            raise ConfigError(f"{path}: other_methods.{name} needs `caption`, `columns` and `rows`.")
+        if (
+            not isinstance(table, dict)
+            or not {"caption", "columns", "rows"} <= set(table)
+            or not isinstance(table["rows"], dict)
+        ):
+            raise ConfigError(f"{path}: other_methods.{name} needs `caption`, `columns` and `rows` (task: values).")
         for task, values in table["rows"].items():
             if not isinstance(values, list) or len(values) != len(table["columns"]):
                 raise ConfigError(

@@ -212,6 +212,11 @@ def published(config: Config, task: str) -> tuple[float, float] | None:
     return None if value is None else (float(value[0]), float(value[1]))
 
 
+def published_cell(paper: tuple[float, float]) -> str:
+    """The paper's number as our tables show it: its mean ± its (population) std over seeds."""
+    return f"{paper[0]:.1f} ± {paper[1]:.1f}"
+
+
 def paper_objective_algorithm(config: Config, source: str, task: str) -> str:
     """Which of our algorithms the paper's number was produced with (its objective on this task)."""
     definition = config.tasks.get((task, source))
@@ -246,7 +251,7 @@ def task_table(config: Config, source: str, task: str, algorithms: dict[str, Rec
         row.append(mean_std([r["demo_action_mse"] for r in runs if "demo_action_mse" in r], 3))
         row.append(",".join(str(r["seed"]) for r in runs))
         row.append(f"{np.mean([r['wall_s'] for r in runs]):.0f}")
-        row.append(f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper is not None and name == paper_row else "")
+        row.append(published_cell(paper) if paper is not None and name == paper_row else "")
         lines.append("| " + " | ".join(row) + " |")
     return lines
 
@@ -305,7 +310,7 @@ def summary_markdown(records: Records, profile: str, source: str, config: Config
             lines.append(f"| {task} | {display_name(name, config)} | {final} | {best} | {len(runs)} |")
         paper = published(config, task)
         if paper is not None:
-            lines.append(f"| {task} | paper ADR (published) | - | {paper[0]:.1f} ± {paper[1]:.1f} | - |")
+            lines.append(f"| {task} | paper ADR (published) | - | {published_cell(paper)} | - |")
     lines += ["", "Full report: `python benchmarks/report.py --results <out>/runs.jsonl --out <out>/report`."]
     return "\n".join(lines) + "\n"
 
@@ -737,7 +742,7 @@ def paper_tables(config: Config, source: str, tasks: dict[str, dict[str, Records
             paper = published(config, task)
             ours = tasks[task].get(paper_objective_algorithm(config, source, task), [])
             cells = [_as_printed(value) for value in table["rows"][task]]
-            cells.append(f"{paper[0]:.1f} ± {paper[1]:.1f}" if paper else "-")
+            cells.append(published_cell(paper) if paper else "-")
             cells += [mean_std([r["max_score"] for r in ours]), mean_std([r["final_score"] for r in ours])]
             lines.append("| " + " | ".join([task, *cells]) + " |")
         lines.append("")

@@ -227,28 +227,35 @@ def test_the_main_jobs_output_folder_ships_without_records():
     assert listed.stdout == "", "results/runs.jsonl is committed: make run would find its runs finished"
 
 
-def test_virtual_environments_linked_into_a_checkout_are_ignored(tmp_path):
-    """A second worktree that links the first's ``.venv`` / ``.venv-oracle`` (``ln -s``) must not commit the links:
-    git overwrites ignored files, so merging such a commit replaces the first checkout's environment by a link."""
+@pytest.fixture
+def repo_with_our_gitignore(tmp_path):
+    """An empty git repository with the project's .gitignore: what it keeps out of commits."""
     import subprocess
 
     shutil.copy(BENCH_DIR.parent / ".gitignore", tmp_path / ".gitignore")
     if subprocess.run(["git", "init", "-q", str(tmp_path)], capture_output=True).returncode != 0:
         pytest.skip("no git")
+    return tmp_path
+
+
+def test_virtual_environments_linked_into_a_checkout_are_ignored(repo_with_our_gitignore):
+    """A second worktree that links the first's ``.venv`` / ``.venv-oracle`` (``ln -s``) must not commit the links:
+    git overwrites ignored files, so merging such a commit replaces the first checkout's environment by a link."""
+    import subprocess
+
+    tmp_path = repo_with_our_gitignore
     for name in (".venv", ".venv-oracle"):
         (tmp_path / name).symlink_to(tmp_path / "elsewhere" / name)
     untracked = subprocess.run(["git", "status", "--porcelain"], cwd=tmp_path, capture_output=True, text=True).stdout
     assert untracked.split() == ["??", ".gitignore"]
 
 
-def test_the_records_and_action_samples_of_results_are_committed_the_rest_is_not(tmp_path):
+def test_the_records_and_action_samples_of_results_are_committed_the_rest_is_not(repo_with_our_gitignore):
     """runs.jsonl and actions/*.npz (the t-SNE's input, ~20-45 KB a run) go into git, so a clone can redraw every
     figure; checkpoints, density estimators and locks stay out."""
     import subprocess
 
-    shutil.copy(BENCH_DIR.parent / ".gitignore", tmp_path / ".gitignore")
-    if subprocess.run(["git", "init", "-q", str(tmp_path)], capture_output=True).returncode != 0:
-        pytest.skip("no git")
+    tmp_path = repo_with_our_gitignore
     kept = ["results/standard/runs.jsonl", "results/standard/actions/standard__local__t__bc_all__s0.npz"]
     dropped = ["results/standard/checkpoints/k.zip", "results/standard/density/k.weights.pt", "results/x/locks/k"]
     for name in kept + dropped:
