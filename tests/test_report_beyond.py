@@ -112,6 +112,16 @@ def test_the_per_task_check_names_a_task_below_bc_by_more_than_its_spread():
     assert beyond.per_task_check(selected)[-1].endswith("| within the spread |")
 
 
+def test_the_per_task_check_calls_a_kept_bc_a_tie_not_within_the_spread():
+    tasks = tasks_with(SCORES)
+    for name in beyond.ANCHORED_CANDIDATES:
+        for run in tasks["hopper-medium"][name]:
+            run["state_distance"] = [[1, 9.0], [2, 9.0]]  # every anchored setting farther than BC: BC is kept
+    selected, chosen = beyond.with_selections(tasks)
+    assert chosen["hopper-medium"]["anchored_selected"] == "bc_demos_own"
+    assert beyond.per_task_check(selected)[-1].endswith("| +0.0 | 0.7 | tie (BC on D* kept) |")
+
+
 def test_the_curve_change_is_zero_on_a_flat_curve_and_shows_a_rising_one():
     flat = {"final_window": 2, "evaluations": [[i, 5.0] for i in range(1, 11)]}
     rising = {"final_window": 2, "evaluations": [[i, float(i)] for i in range(1, 11)]}

@@ -146,8 +146,8 @@ def on_every_seed(tasks: dict[str, dict[str, Records]], names: Sequence[str]) ->
 def per_task_check(tasks: dict[str, dict[str, Records]]) -> list[str]:
     """Per task, the selected anchored method against the selected BC on D*: the LfD(5) target asks for no task
     below it by more than the seeds' spread (here the sample std of the BC's final scores; verdict "**below**")
-    and for every medium-expert task above it (verdict "above"). Where the selection kept BC on D* itself the
-    difference is 0: "within the spread"."""
+    and for every medium-expert task above it (verdict "above"). Where the selection kept BC on D* itself the two
+    are the same runs: "tie (BC on D* kept)", which is neither above nor below."""
     rows = []
     for task, algorithms in sorted(tasks.items()):
         if SELECTED_ANCHORED not in algorithms or SELECTED_BC not in algorithms:
@@ -156,7 +156,12 @@ def per_task_check(tasks: dict[str, dict[str, Records]]) -> list[str]:
         bc = np.array([r["final_score"] for r in algorithms[SELECTED_BC]], dtype=float)
         spread = float(np.std(bc, ddof=1)) if len(bc) > 1 else 0.0
         difference = float(method.mean() - bc.mean())
-        verdict = "above" if difference > 0 else ("within the spread" if difference >= -spread else "**below**")
+        if algorithms[SELECTED_ANCHORED] is algorithms[SELECTED_BC]:
+            verdict = "tie (BC on D* kept)"
+        elif difference > 0:
+            verdict = "above"
+        else:
+            verdict = "within the spread" if difference >= -spread else "**below**"
         cells = f"{method.mean():.1f} | {bc.mean():.1f} | {difference:+.1f} | {spread:.1f}"
         rows.append(f"| {task} | {cells} | {verdict} |")
     if not rows:
