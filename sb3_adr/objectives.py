@@ -149,7 +149,9 @@ def anchored_weights(
     needs a temperature high enough for the data: ``std(W)`` over D is mostly D^'s own spread, so at a low ``tau``
     D^ keeps much weight even when W separates D* from D^ well (hopper-medium-replay: a mean D^ weight of 0.50 at
     ``tau = 0.5``, docs/algorithm.md). The tie with BC on D* in the worst case comes from choosing ``tau`` with BC
-    on D* among the candidates (``sb3_adr.selection``), not from the objective at any one ``tau``.
+    on D* among the candidates (``sb3_adr.selection``), not from the objective at any one ``tau``; and the limit of
+    a high ``tau`` is BC on D* with the policy's observation statistics, so anchor on BC with D*'s own statistics
+    with ``observation_statistics="demonstrations"`` where that is the stronger BC.
 
     :param density_weight: W for all of D (D^ rows, then D* rows)
     :param n_suboptimal: the number of D^ rows

@@ -22,6 +22,8 @@ DISTANCES = {  # per algorithm: the final state distance of each seed
     "anchored_t2": [0.6, 0.6],
     "anchored_t4": [0.7, 0.7],
     "anchored_t8": [0.8, 0.8],
+    "anchored_own_t4": [0.75, 0.75],
+    "anchored_own_t8": [0.85, 0.85],
 }
 
 
@@ -67,6 +69,14 @@ def test_the_selections_never_read_a_return():
     assert chosen_without_scores == {
         "hopper-medium": {"bc_demos_selected": "bc_demos_own", "anchored_selected": "anchored_t1"}
     }
+
+
+def test_the_anchored_selection_can_pick_the_setting_anchored_on_bc_with_its_own_statistics():
+    tasks = tasks_with(SCORES)
+    for run in tasks["hopper-medium"]["anchored_own_t4"]:
+        run["state_distance"] = [[1, 0.1], [2, 0.1]]  # the closest of every candidate
+    _, chosen = beyond.with_selections(tasks)
+    assert chosen["hopper-medium"]["anchored_selected"] == "anchored_own_t4"
 
 
 def test_a_tie_keeps_bc_on_demonstrations():

@@ -94,7 +94,8 @@ profiles:
     description: >-
       The "beyond the paper" benchmark (docs/algorithm.md, Beyond the paper): the anchored objective at five
       temperatures (0.5, 1, 2, 4, 8; selected per task by the rollout-state distance to D*, never by a return;
-      4 and 8 added after hopper-medium-replay's weights, algorithms.yaml says why), ISW-BC, DWBC, the
+      4 and 8 added after hopper-medium-replay's weights; at 4 and 8 also with D*'s own observation statistics,
+      added after its LfD(1) runs; algorithms.yaml says why), ISW-BC, DWBC, the
       best ADR objective of `standard` (density_ratio, by IQM), BC on D* with D's and with D*'s own statistics
       and BC on D, with 5 demonstrations and with 1 (the best episode), 4 seeds. Budget from the `budget`
       profile: on hopper-medium-replay the curves of BC on D and of ADR at 5e5 updates are flat from their first
@@ -105,7 +106,7 @@ profiles:
     tasks: [gym_mujoco]
     n_demos: [5, 1]
     algorithms: [bc_all, bc_demos, bc_demos_own, anchored_t05, anchored_t1, anchored_t2, anchored_t4, anchored_t8,
-                 iswbc, dwbc, adr_density_ratio]
+                 anchored_own_t4, anchored_own_t8, iswbc, dwbc, adr_density_ratio]
     seeds: [0, 2, 4, 6]
     density_steps: 5000
     updates: 100000

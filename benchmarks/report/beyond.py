@@ -5,8 +5,8 @@ Two choices are made from the runs' state distances (``sb3_adr.selection``: how 
 at its final evaluations are from D*'s), never from a return:
 
 - ``bc_demos_selected``: per task, BC on D* with D's or with D*'s own observation statistics;
-- ``anchored_selected``: per task, the selected BC on D* or one of the anchored temperatures (the BC first, so a
-  tie keeps it).
+- ``anchored_selected``: per task, the selected BC on D* or one of the anchored settings (five temperatures with
+  D's observation statistics, two with D*'s own; the BC first, so a tie keeps it).
 
 Each selected method is reported on every seed of the chosen setting, as a user who chose the setting by the
 criterion would get it.
@@ -25,7 +25,15 @@ from .stats import aggregates, interval_estimates, score_matrices, shared_seeds
 from .tables import mean_std
 
 BC_CANDIDATES = ("bc_demos", "bc_demos_own")  # simplest first
-ANCHORED_CANDIDATES = ("anchored_t05", "anchored_t1", "anchored_t2", "anchored_t4", "anchored_t8")
+ANCHORED_CANDIDATES = (
+    "anchored_t05",
+    "anchored_t1",
+    "anchored_t2",
+    "anchored_t4",
+    "anchored_t8",
+    "anchored_own_t4",  # D*'s own observation statistics: anchored on bc_demos_own rather than bc_demos
+    "anchored_own_t8",
+)
 SELECTED_BC, SELECTED_ANCHORED = "bc_demos_selected", "anchored_selected"
 WEIGHT_KEYS = ("weight_mean_on_dataset", "weight_mean_on_demonstrations", "demonstrations_share")
 BASELINES = (SELECTED_BC, "bc_all")
