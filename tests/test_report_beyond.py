@@ -113,13 +113,13 @@ def test_the_per_task_check_names_a_task_below_bc_by_more_than_its_spread():
     tasks = tasks_with(SCORES)
     for run, score in zip(tasks["hopper-medium"]["anchored_t1"], (0.0, 1.0)):  # far below bc_demos_own (20, 21)
         run["final_score"] = score
-    selected, _ = beyond.with_selections(tasks)
-    row = next(line for line in beyond.per_task_check(selected) if line.startswith("| hopper-medium |"))
+    selected, chosen = beyond.with_selections(tasks)
+    row = next(line for line in beyond.per_task_check(selected, chosen) if line.startswith("| hopper-medium |"))
     assert row.endswith("| **below** |") and "-20.0" in row
     for run, score in zip(tasks["hopper-medium"]["anchored_t1"], (20.0, 20.1)):  # 0.45 below, spread 0.71
         run["final_score"] = score
-    selected, _ = beyond.with_selections(tasks)
-    assert beyond.per_task_check(selected)[-1].endswith("| within the spread |")
+    selected, chosen = beyond.with_selections(tasks)
+    assert beyond.per_task_check(selected, chosen)[-1].endswith("| within the spread |")
 
 
 def test_the_per_task_check_calls_a_kept_bc_a_tie_not_within_the_spread():
@@ -129,7 +129,7 @@ def test_the_per_task_check_calls_a_kept_bc_a_tie_not_within_the_spread():
             run["state_distance"] = [[1, 9.0], [2, 9.0]]  # every anchored setting farther than BC: BC is kept
     selected, chosen = beyond.with_selections(tasks)
     assert chosen["hopper-medium"]["anchored_selected"] == "bc_demos_own"
-    assert beyond.per_task_check(selected)[-1].endswith("| +0.0 | 0.7 | tie (BC on D* kept) |")
+    assert beyond.per_task_check(selected, chosen)[-1].endswith("| +0.0 | 0.7 | tie (BC on D* kept) |")
 
 
 def test_the_curve_change_is_zero_on_a_flat_curve_and_shows_a_rising_one():

@@ -138,7 +138,7 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
                 p = probabilities.get((name, baseline))
                 cells.append("" if p is None else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        lines += ["", *per_task_check(setting_tasks), "", *curve_changes(setting_tasks), ""]
+        lines += ["", *per_task_check(setting_tasks, chosen), "", *curve_changes(setting_tasks), ""]
         lines += [*_weight_table(setting_tasks), ""]
     return lines
 
@@ -151,11 +151,12 @@ def on_every_seed(tasks: dict[str, dict[str, Records]], names: Sequence[str]) ->
     return full, [n for n in names if n not in full]
 
 
-def per_task_check(tasks: dict[str, dict[str, Records]]) -> list[str]:
+def per_task_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict[str, str]]) -> list[str]:
     """Per task, the selected anchored method against the selected BC on D*: the LfD(5) target asks for no task
     below it by more than the seeds' spread (here the sample std of the BC's final scores; verdict "**below**")
-    and for every medium-expert task above it (verdict "above"). Where the selection kept BC on D* itself the two
-    are the same runs: "tie (BC on D* kept)", which is neither above nor below."""
+    and for every medium-expert task above it (verdict "above"). Where the selection kept BC on D* itself (``chosen``,
+    from ``with_selections``, names a BC candidate) the two are the same runs: "tie (BC on D* kept)", which is
+    neither above nor below."""
     rows = []
     for task, algorithms in sorted(tasks.items()):
         if SELECTED_ANCHORED not in algorithms or SELECTED_BC not in algorithms:
@@ -164,7 +165,7 @@ def per_task_check(tasks: dict[str, dict[str, Records]]) -> list[str]:
         bc = np.array([r["final_score"] for r in algorithms[SELECTED_BC]], dtype=float)
         spread = float(np.std(bc, ddof=1)) if len(bc) > 1 else 0.0
         difference = float(method.mean() - bc.mean())
-        if algorithms[SELECTED_ANCHORED] is algorithms[SELECTED_BC]:
+        if chosen[task][SELECTED_ANCHORED] in BC_CANDIDATES:
             verdict = "tie (BC on D* kept)"
         elif difference > 0:
             verdict = "above"
