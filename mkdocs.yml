@@ -37,6 +37,7 @@ nav:
   - Results (standard profile, in progress): standard/results.md
   - Results (beyond the paper, in progress): beyond/results.md
   - Results (budget question, in progress): budget/results.md
+  - "W against the return it never saw": weight-ranking.md
   - Performance: performance.md
   - Reliability: reliability.md
   - How the code is laid out: layout.md
