@@ -24,6 +24,7 @@ import statistics
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -125,28 +126,54 @@ def measure_ours(args: argparse.Namespace) -> dict[str, Any]:
 def measure_objectives(args: argparse.Namespace) -> dict[str, Any]:
     """Policy updates/s of each of ``--objectives`` beside BC on D (``"unweighted"``) on the same data, the models
     taking turns repeat by repeat (so a noisy neighbour slows them alike), and each one's cost per update as a
-    multiple of BC's (the median of the per-repeat ratios)."""
+    multiple of BC's (the median of the per-repeat ratios). With ``--stack-seeds`` S > 1, also S seeds of each
+    stacked (``learn_stacked``) in the same turns: the per-seed rate and its gain over one run alone."""
+    from sb3_adr import learn_stacked
+
     names = ["unweighted", *[name for name in args.objectives if name != "unweighted"]]
     sizes = (args.obs_dim, args.act_dim, args.dataset_size, args.demo_size, args.device)
     models = {name: synthetic_model(*sizes, objective=name, density_steps=10) for name in names}
     for model in models.values():
         model.learn(200, log_interval=10**9)  # warm-up; trains what the objective needs (10 steps) and its weights
+    stacks = {}
+    if args.stack_seeds > 1:
+        for name in names:
+            stacks[name] = [
+                synthetic_model(*sizes, objective=name, density_steps=10, seed=seed) for seed in range(args.stack_seeds)
+            ]
+            learn_stacked(stacks[name], 200, log_interval=10**9)  # warm-up, as above
     rates: dict[str, list[float]] = {name: [] for name in names}
+    stacked_rates: dict[str, list[float]] = {name: [] for name in stacks}
     for _ in range(args.repeats):
         for name, model in models.items():
-            _sync(args.device)
-            start = time.perf_counter()
-            model.learn(args.policy_updates, log_interval=10**9)
-            _sync(args.device)
-            rates[name].append(args.policy_updates / (time.perf_counter() - start))
+            rates[name].append(_rate(partial(model.learn, args.policy_updates, log_interval=10**9), args))
+            if name in stacks:
+                train = partial(learn_stacked, stacks[name], args.policy_updates, log_interval=10**9)
+                stacked_rates[name].append(_rate(train, args) * len(stacks[name]))
     ratios = {
         name: statistics.median(bc / rate for bc, rate in zip(rates["unweighted"], rates[name])) for name in names
     }
-    return {
+    result = {
         "objective_updates_per_s": {name: statistics.median(values) for name, values in rates.items()},
         "objective_cost_per_update_vs_bc": ratios,
         "objective_repeats": rates,
     }
+    if stacks:
+        result["objective_stacked_updates_per_s_per_seed"] = {n: statistics.median(v) for n, v in stacked_rates.items()}
+        result["objective_stacking_gain"] = {
+            name: statistics.median(s / r for s, r in zip(stacked_rates[name], rates[name])) for name in stacks
+        }
+        result["objective_stacked_repeats"] = stacked_rates
+    return result
+
+
+def _rate(train, args: argparse.Namespace) -> float:
+    """``args.policy_updates`` divided by the seconds ``train()`` takes."""
+    _sync(args.device)
+    start = time.perf_counter()
+    train()
+    _sync(args.device)
+    return args.policy_updates / (time.perf_counter() - start)
 
 
 def measure_stacked(args: argparse.Namespace, first) -> dict[str, Any]:

@@ -838,6 +838,14 @@ class ADR(BaseAlgorithm):
         self.logger.record("time/total_timesteps", self.num_timesteps)
         self.logger.dump(step=self.num_timesteps)
 
+    def record_dwbc_statistics(self, mean_on_demonstrations: float, mean_on_dataset: float) -> None:
+        """DWBC's ``weight_statistics``: its discriminator's mean output on the D* and the D^ halves of the batches
+        of the last log interval (its coefficients change with every batch, so there is no per-sample table)."""
+        self._weight_statistics = {
+            "discriminator_mean_on_demonstrations": mean_on_demonstrations,
+            "discriminator_mean_on_dataset": mean_on_dataset,
+        }
+
     def _policy_data_range(self) -> tuple[int, int]:
         """The rows of the training tensors that policy batches are drawn from (D, or D* only)."""
         return self.training_data().rows("expert" if self.policy_data == "demonstrations" else "all")
@@ -1029,10 +1037,7 @@ class ADR(BaseAlgorithm):
                 self.check_policy_loss(means[0])
                 self.dump_policy_logs(means, weights is not None, interval_updates / (time.time() - interval_start))
                 if objective.discriminator == "dwbc":
-                    self._weight_statistics = {
-                        "discriminator_mean_on_demonstrations": means[1],
-                        "discriminator_mean_on_dataset": means[2],
-                    }
+                    self.record_dwbc_statistics(means[1], means[2])
                 sums.zero_()
                 interval_start, interval_updates = time.time(), 0
                 self.update_policy_learning_rate(total_timesteps)

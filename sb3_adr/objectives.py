@@ -99,7 +99,6 @@ OBJECTIVES: dict[str, Objective] = {
             uses_weights=False,
             batch="two_part",
             discriminator="dwbc",
-            stacks=False,  # its discriminator trains with each seed's policy
         ),
     )
 }

@@ -14,6 +14,7 @@ different order), which ``tests/test_stacked.py`` checks, together with the stat
 The trained parameters, optimizer state and update counters are written back into each model, which then
 predicts, saves and continues training on its own.
 
+DWBC's discriminators, which train with the policies (one step each per update), are stacked the same way.
 The estimators are not stacked: they are matmul-bound at batch 64 and a batched matmul of stacked 750-wide
 layers is slower on CPU than separate ones (docs/performance.md). ``"max_expert_density"`` backpropagates
 through each seed's own expert estimator, so it is not supported here; train those models with ``learn``.
@@ -29,6 +30,7 @@ import torch as th
 from torch import nn
 
 from sb3_adr.adr import ADR
+from sb3_adr.discriminators import dwbc_coefficients, dwbc_discriminator_loss, dwbc_log_pi
 from sb3_adr.objectives import get_objective
 
 
@@ -115,11 +117,20 @@ def _check_compatible(models: list[ADR]) -> None:
             )
         if model.lr_schedule(1.0) != first.lr_schedule(1.0) or model.lr_schedule(0.0) != first.lr_schedule(0.0):
             raise ValueError("learn_stacked: the models' learning-rate schedules differ.")
+    if get_objective(first.objective).discriminator == "dwbc":
+        optimizers = [model.discriminator_optimizer for model in models]
+        settings = [_group_settings(optimizer) for optimizer in optimizers]
+        if any(type(o) is not type(optimizers[0]) for o in optimizers) or any(x != settings[0] for x in settings):
+            raise ValueError("learn_stacked: the models' DWBC discriminator optimizers differ (class or settings).")
 
 
 def _stacked_layout(tensor: th.Tensor) -> th.Tensor:
     """A Linear weight (out, in) as (in, out), and back; biases unchanged."""
     return tensor.T if tensor.dim() == 2 else tensor
+
+
+def _same_layout(tensor: th.Tensor) -> th.Tensor:
+    return tensor
 
 
 def _check_same_data(models: list[ADR]) -> None:
@@ -143,8 +154,11 @@ def _same_architecture(a: nn.Sequential, b: nn.Sequential) -> bool:
 
 def _optimizer_settings(model: ADR) -> dict:
     """Every setting of the policy optimizer's (single) parameter group; ``lr`` follows the schedule."""
-    group = model.policy.optimizer.param_groups[0]
-    return {key: value for key, value in group.items() if key not in ("params", "lr")}
+    return {key: value for key, value in _group_settings(model.policy.optimizer).items() if key != "lr"}
+
+
+def _group_settings(optimizer: th.optim.Optimizer) -> dict:
+    return {key: value for key, value in optimizer.param_groups[0].items() if key != "params"}
 
 
 def _same_optimizer(optimizer: th.optim.Optimizer, params: list[th.Tensor]) -> th.optim.Optimizer:
@@ -159,44 +173,23 @@ def _same_optimizer(optimizer: th.optim.Optimizer, params: list[th.Tensor]) -> t
     return new
 
 
-class _StackedPolicies:
-    """The models' policy MLPs as stacked leaf tensors, one optimizer (the models' class) over them, the way back."""
+class _StackedParameters:
+    """Per-model parameter lists as stacked leaf tensors ``(S, ...)``, one optimizer of the models' class over them
+    (with their Adam moments, so a resumed run goes on as alone), and the way back into each model."""
 
-    def __init__(self, models: list[ADR]) -> None:
-        self.models = models
-        first = models[0]
-        data = first.training_data()
-        self.observations, self.actions = data.observations, data.actions
-        self.layers = list(first.policy.mlp)  # the activation modules are reused (elementwise, stateless)
-        self.per_model_params = [self._policy_parameters(model) for model in models]
-        # weights stacked as (S, in, out), transposed once here: the batched matmul's weight gradient then comes
-        # out in the parameter's own layout (a transposed view cost a copy of every gradient, 20% of an update)
+    def __init__(self, per_model_params: list[list[th.Tensor]], optimizers: list[th.optim.Optimizer], layout) -> None:
+        self.per_model_params, self.optimizers, self.layout = per_model_params, optimizers, layout
         self.params = [
-            th.stack([_stacked_layout(p[k].detach()) for p in self.per_model_params]).requires_grad_(True)
-            for k in range(len(self.per_model_params[0]))
+            th.stack([layout(p[k].detach()) for p in per_model_params]).requires_grad_(True)
+            for k in range(len(per_model_params[0]))
         ]
-        policies = [model.policy for model in models]
-        self.normalize = first.policy.normalize_observations
-        self.obs_mean = th.stack([p.obs_mean for p in policies]).unsqueeze(1)
-        self.obs_std = th.stack([p.obs_std for p in policies]).unsqueeze(1)
-        self.action_scale = th.stack([p.action_scale for p in policies]).unsqueeze(1)
-        self.action_bias = th.stack([p.action_bias for p in policies]).unsqueeze(1)
-        self.optimizer = _same_optimizer(first.policy.optimizer, self.params)
+        self.optimizer = _same_optimizer(optimizers[0], self.params)
         self._load_optimizer_state()
 
-    @staticmethod
-    def _policy_parameters(model: ADR) -> list[th.Tensor]:
-        """The policy's parameters in ``mlp`` order; ADRPolicy has no others (checked)."""
-        params = [p for layer in model.policy.mlp if isinstance(layer, nn.Linear) for p in (layer.weight, layer.bias)]
-        if len(params) != len(list(model.policy.parameters())):
-            raise ValueError("learn_stacked: the policy has parameters outside its MLP; it cannot be stacked.")
-        return params
-
-    # ------------------------------------------------------------------ optimizer state in and out
     def _load_optimizer_state(self) -> None:
         states = [
-            [model.policy.optimizer.state.get(p, {}) for p in params]
-            for model, params in zip(self.models, self.per_model_params)
+            [optimizer.state.get(p, {}) for p in params]
+            for optimizer, params in zip(self.optimizers, self.per_model_params)
         ]
         fresh = [not any(state) for state in states]
         if all(fresh):
@@ -210,25 +203,95 @@ class _StackedPolicies:
                 raise ValueError(f"learn_stacked: the models' optimizers are at different steps ({sorted(steps)}).")
             self.optimizer.state[param] = {
                 key: (
-                    per_model[0][key].clone()
-                    if key == "step"
-                    else th.stack([_stacked_layout(state[key]) for state in per_model])
+                    per_model[0][key].clone() if key == "step" else th.stack([self.layout(s[key]) for s in per_model])
                 )
                 for key in per_model[0]
             }
 
     def write_back(self) -> None:
-        """Copy the stacked parameters and optimizer state into each model (also after an interruption)."""
+        """Copy the stacked parameters and optimizer state into each model's own (also after an interruption)."""
         with th.no_grad():
-            for s, (model, params) in enumerate(zip(self.models, self.per_model_params)):
+            for s, (optimizer, params) in enumerate(zip(self.optimizers, self.per_model_params)):
                 for k, param in enumerate(params):
-                    param.copy_(_stacked_layout(self.params[k][s]))
+                    param.copy_(self.layout(self.params[k][s]))
                     state = self.optimizer.state.get(self.params[k])
                     if state:
-                        model.policy.optimizer.state[param] = {
-                            key: value.clone() if key == "step" else _stacked_layout(value[s]).contiguous()
+                        optimizer.state[param] = {
+                            key: value.clone() if key == "step" else self.layout(value[s]).contiguous()
                             for key, value in state.items()
                         }
+
+
+class _StackedDWBCDiscriminator:
+    """The models' DWBC discriminators, stacked: each seed's discriminator steps on its own policy's batch, one
+    step per policy update before the policy's, exactly as ``ADR._dwbc_step`` (the loss summed over seeds gives
+    each seed's slice its own gradient). The network's forward is the module's own, vmapped over the stack."""
+
+    def __init__(self, models: list[ADR]) -> None:
+        self.module = models[0].discriminator
+        self.names = [name for name, _ in self.module.named_parameters()]
+        per_model = [list(model.discriminator.parameters()) for model in models]
+        self.stack = _StackedParameters(per_model, [model.discriminator_optimizer for model in models], _same_layout)
+
+    def __call__(self, inputs: th.Tensor, log_pi: th.Tensor) -> th.Tensor:
+        """``(S, B, obs + act), (S, B, act) -> (S, B)``: every seed's discriminator on its own batch."""
+        params = dict(zip(self.names, self.stack.params))
+        return th.vmap(lambda p, x, lp: th.func.functional_call(self.module, p, (x, lp)))(params, inputs, log_pi)
+
+    def step(self, inputs: th.Tensor, predicted: th.Tensor, actions: th.Tensor, sums: th.Tensor) -> th.Tensor:
+        """One discriminator step per seed (``predicted``, detached, and ``actions`` in the [-1, 1] scale); returns
+        the policy loss's coefficients from the outputs before the step; ``sums[:, 1:]`` gather the mean outputs."""
+        d = self(inputs, dwbc_log_pi(predicted, actions))
+        half = d.shape[-1] // 2
+        losses = th.vmap(dwbc_discriminator_loss)(d[:, :half], d[:, half:])
+        self.stack.optimizer.zero_grad(set_to_none=True)
+        losses.sum().backward()
+        self.stack.optimizer.step()
+        sums[:, 1] += d[:, :half].detach().mean(-1)
+        sums[:, 2] += d[:, half:].detach().mean(-1)
+        return dwbc_coefficients(d[:, :half], d[:, half:])
+
+
+class _StackedPolicies:
+    """The models' policy MLPs as stacked leaf tensors, one optimizer (the models' class) over them, the way back;
+    for DWBC also its discriminators, stacked the same way."""
+
+    def __init__(self, models: list[ADR]) -> None:
+        self.models = models
+        first = models[0]
+        data = first.training_data()
+        self.observations, self.actions = data.observations, data.actions
+        self.layers = list(first.policy.mlp)  # the activation modules are reused (elementwise, stateless)
+        # weights stacked as (S, in, out), transposed once here: the batched matmul's weight gradient then comes
+        # out in the parameter's own layout (a transposed view cost a copy of every gradient, 20% of an update)
+        self.stack = _StackedParameters(
+            [self._policy_parameters(model) for model in models],
+            [model.policy.optimizer for model in models],
+            _stacked_layout,
+        )
+        self.params, self.optimizer = self.stack.params, self.stack.optimizer
+        policies = [model.policy for model in models]
+        self.normalize = first.policy.normalize_observations
+        self.obs_mean = th.stack([p.obs_mean for p in policies]).unsqueeze(1)
+        self.obs_std = th.stack([p.obs_std for p in policies]).unsqueeze(1)
+        self.action_scale = th.stack([p.action_scale for p in policies]).unsqueeze(1)
+        self.action_bias = th.stack([p.action_bias for p in policies]).unsqueeze(1)
+        dwbc = get_objective(first.objective).discriminator == "dwbc"
+        self.discriminator = _StackedDWBCDiscriminator(models) if dwbc else None
+
+    @staticmethod
+    def _policy_parameters(model: ADR) -> list[th.Tensor]:
+        """The policy's parameters in ``mlp`` order; ADRPolicy has no others (checked)."""
+        params = [p for layer in model.policy.mlp if isinstance(layer, nn.Linear) for p in (layer.weight, layer.bias)]
+        if len(params) != len(list(model.policy.parameters())):
+            raise ValueError("learn_stacked: the policy has parameters outside its MLP; it cannot be stacked.")
+        return params
+
+    def write_back(self) -> None:
+        """Copy the stacked parameters and optimizer states into each model (also after an interruption)."""
+        self.stack.write_back()
+        if self.discriminator is not None:
+            self.discriminator.stack.write_back()
 
     # ------------------------------------------------------------------ the hot loop
     def forward(self, obs: th.Tensor) -> th.Tensor:
@@ -242,6 +305,15 @@ class _StackedPolicies:
             else:
                 x = layer(x)
         return th.tanh(x) * self.action_scale + self.action_bias
+
+    def _unit_scale(self, actions: th.Tensor) -> th.Tensor:
+        return (actions - self.action_bias) / self.action_scale
+
+    def _discriminator_inputs(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """``(s, a)`` as ``ADR._discriminator_inputs`` gives them, per seed."""
+        if self.normalize:
+            obs = (obs - self.obs_mean) / self.obs_std
+        return th.cat([obs, self._unit_scale(actions)], -1)
 
     def _sample_indices(self) -> th.Tensor:
         """Each model's batch from its own generator, exactly as ``ADR.learn`` draws it."""
@@ -258,9 +330,19 @@ class _StackedPolicies:
         interval_start, interval_updates = time.time(), 0
         while self.models[0].num_timesteps < stop:
             index = self._sample_indices()
-            predicted = self.forward(self.observations[index])
-            squared_errors = (predicted - self.actions[index]).pow(2).sum(-1)
-            losses = loss_fn(squared_errors, th.gather(coefficients, 1, index))
+            obs, actions = self.observations[index], self.actions[index]
+            predicted = self.forward(obs)
+            squared_errors = (predicted - actions).pow(2).sum(-1)
+            if self.discriminator is None:
+                batch_coefficients = th.gather(coefficients, 1, index)
+            else:
+                batch_coefficients = self.discriminator.step(
+                    self._discriminator_inputs(obs, actions),
+                    self._unit_scale(predicted.detach()),
+                    self._unit_scale(actions),
+                    sums,
+                )
+            losses = loss_fn(squared_errors, batch_coefficients)
             self.optimizer.zero_grad(set_to_none=True)
             losses.sum().backward()
             self.optimizer.step()
@@ -289,6 +371,8 @@ class _StackedPolicies:
         for model, row in zip(self.models, rows):
             model.logger.record("time/stacked_models", len(self.models))
             model.dump_policy_logs(row, has_weights, updates_per_s)
+            if self.discriminator is not None:
+                model.record_dwbc_statistics(row[1], row[2])
 
     def _update_learning_rate(self, stop: int) -> None:
         """SB3's schedule, per model (so each logs it), applied to the stacked optimizer."""

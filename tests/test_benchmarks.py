@@ -1193,13 +1193,12 @@ def test_a_profile_with_two_d_star_sizes_runs_and_records_both_and_a_rerun_finds
 
 
 def test_the_beyond_algorithms_run_stacked_where_they_can_and_report_against_the_selected_bc(bench, tmp_path):
-    """bc_demos_own, the anchored candidates, ISW-BC and DWBC through run_all (stacked seeds), then the report's
+    """bc_demos_own, the anchored candidates, ISW-BC and DWBC through run_all (all stacked seeds), then the report's
     "beyond the paper" section: each run records its model_kwargs, weight statistics and state distances."""
     algorithms = ["bc_all", "bc_demos", "bc_demos_own", *report.beyond.ANCHORED_CANDIDATES, "iswbc", "dwbc"]
     plan = _smoke_plan(bench, algorithms, [0, 2], tmp_path)
     units = _bench_plan.stack_seeds(plan.runs)
-    single = {unit.algorithm.name for unit in units if isinstance(unit, _bench_plan.RunJob)}
-    assert single == {"dwbc"}  # its discriminator trains with each seed's policy
+    assert all(isinstance(unit, _bench_plan.RunGroup) for unit in units)  # DWBC too: its discriminators stack
     by_name = {run.algorithm.name: run for run in plan.runs if run.seed == 0}
     assert by_name["iswbc"].density is None and by_name["dwbc"].density is None
     assert by_name["anchored_t05"].density is by_name["anchored_t2"].density  # the candidates share estimators
@@ -1210,6 +1209,8 @@ def test_the_beyond_algorithms_run_stacked_where_they_can_and_report_against_the
     assert records[("anchored_t1", 0)]["model_kwargs"] == {"weight_temperature": 1.0, "auxiliary_weight": 1.0}
     assert records[("bc_demos_own", 2)]["model_kwargs"] == {"observation_statistics": "demonstrations"}
     assert 0 < records[("anchored_t1", 0)]["weight_statistics"]["demonstrations_share"] <= 1
+    assert records[("dwbc", 2)]["stacked_seeds"] == [0, 2]
+    assert 0.1 <= records[("dwbc", 2)]["weight_statistics"]["discriminator_mean_on_dataset"] <= 0.9
     assert all(len(r["state_distance"]) == len(r["evaluations"]) for r in records.values())
     folder = tmp_path / "report"
     assert report.main(["--results", str(out / "runs.jsonl"), "--out", str(folder), "--reps", "50"]) == 0

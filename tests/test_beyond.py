@@ -189,11 +189,15 @@ def test_dwbc_trains_its_discriminator_with_the_policy_and_saves_it(hopper_ids, 
     assert loaded.discriminator_optimizer.state_dict()["state"]  # Adam's moments came back too
 
 
-def test_dwbc_cannot_be_stacked(hopper_ids):
+def test_dwbc_seeds_whose_discriminator_optimizers_differ_are_not_stacked(hopper_ids):
+    """DWBC's seeds stack with their discriminators (tests/test_stacked.py), but only under one optimizer setting."""
     from sb3_adr.stacked import learn_stacked
 
-    with pytest.raises(ValueError, match="dwbc"):
-        learn_stacked([make(hopper_ids, objective="dwbc"), make(hopper_ids, objective="dwbc", seed=1)], 5)
+    models = [make(hopper_ids, objective="dwbc"), make(hopper_ids, objective="dwbc", seed=1)]
+    models[1].discriminator_optimizer.param_groups[0]["lr"] = 1e-3
+    with pytest.raises(ValueError, match="DWBC discriminator optimizers differ"):
+        learn_stacked(models, 5)
+    assert [model.num_timesteps for model in models] == [0, 0]
 
 
 # ------------------------------------------------------------------------------------------------ weight table

@@ -25,7 +25,9 @@ def max_parameter_difference(a: ADR, b: ADR) -> float:
     return max((p - q).abs().max().item() for p, q in zip(a.policy.parameters(), b.policy.parameters()))
 
 
-@pytest.mark.parametrize("objective", ["upper_bound", "weighted", "density_ratio", "unweighted", "anchored", "iswbc"])
+@pytest.mark.parametrize(
+    "objective", ["upper_bound", "weighted", "density_ratio", "unweighted", "anchored", "iswbc", "dwbc"]
+)
 def test_stacked_training_follows_separate_runs(hopper_ids, objective):
     separate = [make(hopper_ids, seed, objective=objective) for seed in SEEDS]
     stacked = [make(hopper_ids, seed, objective=objective) for seed in SEEDS]
@@ -39,6 +41,38 @@ def test_stacked_training_follows_separate_runs(hopper_ids, objective):
         assert max_parameter_difference(a, b) < 1e-4  # floating-point rounding of batched vs plain matmuls
     # the seeds really are different runs, not copies of one
     assert max_parameter_difference(stacked[0], stacked[1]) > 1e-3
+
+
+def max_discriminator_difference(a: ADR, b: ADR) -> float:
+    return max((p - q).abs().max().item() for p, q in zip(a.discriminator.parameters(), b.discriminator.parameters()))
+
+
+def test_stacked_dwbc_discriminators_follow_their_separate_runs_and_continue_alone(hopper_ids):
+    """DWBC's discriminators train with the policies: stacked, each seed's takes the steps it takes alone, its
+    statistics are its own, and its Adam moments come back so that it goes on alone as if never stacked."""
+    separate = [make(hopper_ids, seed, objective="dwbc") for seed in SEEDS[:2]]
+    stacked = [make(hopper_ids, seed, objective="dwbc") for seed in SEEDS[:2]]
+    for model in separate:
+        model.learn(80, log_interval=20)
+    learn_stacked(stacked, 40, log_interval=40)
+    for model in stacked:
+        model.learn(20, log_interval=20, reset_num_timesteps=False)
+    learn_stacked(stacked, 20, log_interval=20, reset_num_timesteps=False)  # a stack resumed from alone
+    for a, b in zip(separate, stacked):
+        assert a.num_timesteps == b.num_timesteps == 80
+        assert max_discriminator_difference(a, b) < 1e-4
+        assert max_parameter_difference(a, b) < 1e-4
+        statistics_a, statistics_b = a.weight_statistics(), b.weight_statistics()  # the last 20 updates'
+        assert (
+            set(statistics_a)
+            == set(statistics_b)
+            == {
+                "discriminator_mean_on_demonstrations",
+                "discriminator_mean_on_dataset",
+            }
+        )
+        assert all(abs(statistics_a[k] - statistics_b[k]) < 1e-4 for k in statistics_a)
+    assert max_discriminator_difference(stacked[0], stacked[1]) > 1e-3
 
 
 def linear_schedule(progress_remaining: float) -> float:

@@ -59,6 +59,11 @@ def test_throughput_times_objectives_beside_bc_in_the_same_run():
     repeats = objectives["objective_repeats"]
     expected = sorted(b / a for a, b in zip(repeats["anchored"], repeats["unweighted"]))
     assert objectives["objective_cost_per_update_vs_bc"]["anchored"] == pytest.approx(sum(expected) / 2)
+    # and 4 seeds of each stacked, timed in the same turns (DWBC with its discriminators)
+    stacked, gain = objectives["objective_stacked_repeats"], objectives["objective_stacking_gain"]
+    assert set(gain) == {"unweighted", "anchored", "dwbc"} and all(len(v) == 2 for v in stacked.values())
+    expected = sorted(s / r for s, r in zip(stacked["dwbc"], repeats["dwbc"]))
+    assert gain["dwbc"] == pytest.approx(sum(expected) / 2)
 
 
 @pytest.mark.slow
