@@ -974,7 +974,8 @@ class ADR(BaseAlgorithm):
     def weight_statistics(self) -> dict[str, float]:
         """How the last ``learn`` weighed the data: the mean W on D^ and on D* (objectives that use W), the share
         of the loss's weight on D* and the effective sample fraction (``sb3_adr.objectives.weight_statistics``).
-        For DWBC, the means over its last ``log_interval`` updates. Empty before ``learn``."""
+        For DWBC, the means over its last ``log_interval`` updates. Empty before ``learn``; saved with the model,
+        so a loaded model (a resumed checkpoint) reports those of the training that made it."""
         return dict(self._weight_statistics)
 
     def _policy_updates(

@@ -67,6 +67,7 @@ STATE = (
     "dataset_episodes",  # the episodes of a filtered dataset (None: all); reset when the dataset is replaced
     "demonstrations_episodes",
     "demonstrations_noise_seed",  # what D*'s action noise was drawn from: a new seed on load keeps the same D*
+    "_weight_statistics",  # how the last learn weighed the data: weight_statistics() after load (absent: {})
 )
 # Every attribute the model file holds: ADR.save refuses to exclude these (and there is nothing else to include).
 SAVED_NAMES = (*MODULES, *HYPERPARAMETERS, *STATE, *SPACES, "learning_rate", "policy_kwargs", "density_weights")

@@ -71,6 +71,27 @@ def test_anchored_learns_and_reports_its_weight_statistics(hopper_ids):
     assert 0.0 <= stats["effective_sample_fraction"] <= 1.0
 
 
+def test_weight_statistics_are_saved_with_the_model_and_absent_from_older_files(hopper_ids, tmp_path):
+    """A loaded model (a benchmark run resumed from its last checkpoint, with no updates left to do) reports the
+    statistics of the training that made it; a file saved before they were stored loads with none."""
+    import json
+    import zipfile
+
+    model = make(hopper_ids, objective="anchored", weight_temperature=2.0)
+    model.learn(20, log_interval=10)
+    model.save(tmp_path / "anchored")
+    assert ADR.load(tmp_path / "anchored").weight_statistics() == model.weight_statistics() != {}
+    with zipfile.ZipFile(tmp_path / "anchored.zip") as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(members["data"])
+    del data["state"]["_weight_statistics"]
+    members["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "older.zip", "w") as archive:
+        for name, content in members.items():
+            archive.writestr(name, content)
+    assert ADR.load(tmp_path / "older").weight_statistics() == {}
+
+
 def test_weight_statistics_of_bc_give_the_row_share_and_all_weight_on_demonstrations(hopper_ids):
     bc_all = make(hopper_ids, objective="unweighted")
     bc_all.learn(2, log_interval=1)
@@ -184,6 +205,7 @@ def test_dwbc_trains_its_discriminator_with_the_policy_and_saves_it(hopper_ids, 
     assert set(stats) == {"discriminator_mean_on_demonstrations", "discriminator_mean_on_dataset"}
     model.save(tmp_path / "dwbc")
     loaded = ADR.load(tmp_path / "dwbc")
+    assert loaded.weight_statistics() == stats  # saved with the model
     obs = model.training_data().observations[:5].numpy()
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     assert loaded.discriminator_optimizer.state_dict()["state"]  # Adam's moments came back too
