@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import inspect
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch as th
 from torch import nn
@@ -177,7 +177,12 @@ class _StackedParameters:
     """Per-model parameter lists as stacked leaf tensors ``(S, ...)``, one optimizer of the models' class over them
     (with their Adam moments, so a resumed run goes on as alone), and the way back into each model."""
 
-    def __init__(self, per_model_params: list[list[th.Tensor]], optimizers: list[th.optim.Optimizer], layout) -> None:
+    def __init__(
+        self,
+        per_model_params: list[list[th.Tensor]],
+        optimizers: list[th.optim.Optimizer],
+        layout: Callable[[th.Tensor], th.Tensor],
+    ) -> None:
         self.per_model_params, self.optimizers, self.layout = per_model_params, optimizers, layout
         self.params = [
             th.stack([layout(p[k].detach()) for p in per_model_params]).requires_grad_(True)
