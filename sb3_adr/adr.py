@@ -62,9 +62,7 @@ from sb3_adr.density import (
 from sb3_adr.discriminators import (
     DWBCDiscriminator,
     ISWBCDiscriminator,
-    dwbc_coefficients,
-    dwbc_discriminator_loss,
-    dwbc_log_pi,
+    dwbc_step,
 )
 from sb3_adr.envs import make_env
 from sb3_adr.objectives import (
@@ -1052,18 +1050,19 @@ class ADR(BaseAlgorithm):
         return th.cat([observations, (actions - policy.action_bias) / policy.action_scale], -1)
 
     def _dwbc_step(self, obs: th.Tensor, actions: th.Tensor, predicted: th.Tensor, sums: th.Tensor) -> th.Tensor:
-        """One step of DWBC's discriminator on this batch (D* half, D^ half); the policy loss's coefficients
-        from its outputs before the step, as the released code (``sums[1:]`` gather the mean outputs)."""
-        policy, half = self.policy, len(obs) // 2
-        log_pi = dwbc_log_pi(
-            ((predicted.detach() - policy.action_bias) / policy.action_scale),
+        """One step of DWBC's discriminator on this batch (D* half, D^ half; ``dwbc_step``); returns the policy
+        loss's coefficients (``sums[1:]`` gather the mean outputs on the two halves)."""
+        policy = self.policy
+        coefficients, on_demonstrations, on_dataset = dwbc_step(
+            self.discriminator,
+            self.discriminator_optimizer,
+            self._discriminator_inputs(obs, actions),
+            (predicted.detach() - policy.action_bias) / policy.action_scale,
             (actions - policy.action_bias) / policy.action_scale,
         )
-        d = self.discriminator(self._discriminator_inputs(obs, actions), log_pi)
-        self._optimizer_step(self.discriminator_optimizer, dwbc_discriminator_loss(d[:half], d[half:]))
-        sums[1] += d[:half].detach().mean()
-        sums[2] += d[half:].detach().mean()
-        return dwbc_coefficients(d[:half], d[half:])
+        sums[1] += on_demonstrations
+        sums[2] += on_dataset
+        return coefficients
 
     def pretrain_discriminator(self, progress_bar: bool = False) -> None:
         """Phase 1 of ISW-BC: ``density_steps`` steps of its discriminator (D* against D = D^ u D*, batches of

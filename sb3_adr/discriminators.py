@@ -23,6 +23,7 @@ density estimators of ADR. Observations enter normalised with the policy's stati
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch as th
 from torch import nn
@@ -111,8 +112,29 @@ def dwbc_log_pi(predicted: th.Tensor, actions: th.Tensor) -> th.Tensor:
 
 
 def dwbc_discriminator_loss(expert_d: th.Tensor, dataset_d: th.Tensor) -> th.Tensor:
-    """Positive-unlabeled loss: ``E_D*[-log d] + E_D^[-log(1 - d)] / eta + E_D*[log(1 - d)]``."""
-    return (-th.log(expert_d) - th.log(1 - dataset_d) / DWBC_ETA + th.log(1 - expert_d)).mean()
+    """Positive-unlabeled loss: ``E_D*[-log d] + E_D^[-log(1 - d)] / eta + E_D*[log(1 - d)]`` over the last
+    dimension (a stack of batches, one per seed, gives one loss per seed)."""
+    return (-th.log(expert_d) - th.log(1 - dataset_d) / DWBC_ETA + th.log(1 - expert_d)).mean(-1)
+
+
+def dwbc_step(
+    discriminator: Callable[[th.Tensor, th.Tensor], th.Tensor],
+    optimizer: th.optim.Optimizer,
+    inputs: th.Tensor,
+    predicted: th.Tensor,
+    actions: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """One step of DWBC's discriminator on a batch of D* rows then as many D^ rows (``inputs`` as the network
+    takes them, the detached policy actions ``predicted`` and the data's ``actions`` in [-1, 1]; leading
+    dimensions: seeds of a stack). Returns the policy loss's coefficients from the outputs *before* the step,
+    as the released code, and the mean output on the D* and on the D^ half."""
+    d = discriminator(inputs, dwbc_log_pi(predicted, actions))
+    half = d.shape[-1] // 2
+    optimizer.zero_grad(set_to_none=True)
+    dwbc_discriminator_loss(d[..., :half], d[..., half:]).sum().backward()
+    optimizer.step()
+    d = d.detach()
+    return dwbc_coefficients(d[..., :half], d[..., half:]), d[..., :half].mean(-1), d[..., half:].mean(-1)
 
 
 def dwbc_coefficients(expert_d: th.Tensor, dataset_d: th.Tensor) -> th.Tensor:

@@ -30,7 +30,7 @@ import torch as th
 from torch import nn
 
 from sb3_adr.adr import ADR
-from sb3_adr.discriminators import dwbc_coefficients, dwbc_discriminator_loss, dwbc_log_pi
+from sb3_adr.discriminators import dwbc_step
 from sb3_adr.objectives import get_objective
 
 
@@ -244,17 +244,12 @@ class _StackedDWBCDiscriminator:
         return th.vmap(lambda p, x, lp: th.func.functional_call(self.module, p, (x, lp)))(params, inputs, log_pi)
 
     def step(self, inputs: th.Tensor, predicted: th.Tensor, actions: th.Tensor, sums: th.Tensor) -> th.Tensor:
-        """One discriminator step per seed (``predicted``, detached, and ``actions`` in the [-1, 1] scale); returns
-        the policy loss's coefficients from the outputs before the step; ``sums[:, 1:]`` gather the mean outputs."""
-        d = self(inputs, dwbc_log_pi(predicted, actions))
-        half = d.shape[-1] // 2
-        losses = th.vmap(dwbc_discriminator_loss)(d[:, :half], d[:, half:])
-        self.stack.optimizer.zero_grad(set_to_none=True)
-        losses.sum().backward()
-        self.stack.optimizer.step()
-        sums[:, 1] += d[:, :half].detach().mean(-1)
-        sums[:, 2] += d[:, half:].detach().mean(-1)
-        return dwbc_coefficients(d[:, :half], d[:, half:])
+        """One discriminator step per seed (``dwbc_step``, as ``ADR._dwbc_step``); returns the policy loss's
+        coefficients; ``sums[:, 1:]`` gather the mean outputs."""
+        coefficients, on_demonstrations, on_dataset = dwbc_step(self, self.stack.optimizer, inputs, predicted, actions)
+        sums[:, 1] += on_demonstrations
+        sums[:, 2] += on_dataset
+        return coefficients
 
 
 class _StackedPolicies:
