@@ -365,6 +365,45 @@ def test_only_estimators_saved_whole_for_this_data_and_budget_count_as_done(benc
     assert submitted == [job.key, plan.runs[0].key]
 
 
+def test_a_job_stopped_while_w_was_computed_computes_only_w_and_the_same_w(bench, tmp_path):
+    """Estimators saved whole with their info, W not (a session ended while W was computed): the job runs again
+    from the model as phase 1 left it, so it trains nothing and its W is the W of a job that was not stopped;
+    estimators saved without their info are set aside, not trusted."""
+    import torch
+
+    (job,) = _smoke_plan(bench, ["adr_upper_bound"], [0], tmp_path).density_jobs
+    phase1 = job.path.with_suffix(".phase1.zip")
+    original_save_weights = _bench_density._save_weights
+
+    def keep_phase1(job, weights):  # a copy of the phase-1 model, as a stop before W was saved would leave it
+        shutil.copy(phase1, tmp_path / "phase1.zip")
+        original_save_weights(job, weights)
+
+    _bench_density._save_weights = keep_phase1
+    try:
+        assert _bench_density.train_density(job)["weights_only"] is False
+    finally:
+        _bench_density._save_weights = original_save_weights
+    assert not phase1.exists()  # removed once W is saved
+    weights_path = job.path.with_suffix(".weights.pt")
+    uninterrupted = torch.load(weights_path, weights_only=True)["density_weights"]
+    estimators = job.path.read_bytes()
+
+    weights_path.unlink()
+    shutil.copy(tmp_path / "phase1.zip", phase1)
+    assert not _bench_density.density_is_current(job)
+    result = _bench_density.train_density(job)
+    assert result["weights_only"] is True and result["reused"] is False
+    assert job.path.read_bytes() == estimators and not phase1.exists()
+    assert torch.equal(torch.load(weights_path, weights_only=True)["density_weights"], uninterrupted)
+    assert _bench_density.density_is_current(job) and _bench_density.train_density(job)["reused"] is True
+    assert not list(job.path.parent.glob("*.other-data-*"))
+
+    job.path.with_suffix(".json").unlink()  # estimators whose info was never written
+    assert _bench_density.train_density(job)["weights_only"] is False
+    assert len(list(job.path.parent.glob(f"{job.path.name}.other-data-*"))) == 1
+
+
 def test_estimators_checkpoints_and_outputs_of_data_remade_under_the_same_id_are_not_reused(bench, tmp_path):
     """A dataset remade under its id (same sizes, one action changed): the estimators are trained anew, a
     checkpoint made on the old data is refused, and a rerun keeps the earlier run's action sample."""
