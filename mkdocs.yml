@@ -35,6 +35,7 @@ nav:
   - Data: datasets.md
   - Results (quick profile): results.md
   - Results (standard profile, in progress): standard/results.md
+  - "Beyond the paper: the benchmark so far": beyond-the-paper.md
   - Results (beyond the paper, in progress): beyond/results.md
   - Results (budget question, in progress): budget/results.md
   - "W against the return it never saw": weight-ranking.md
