@@ -34,6 +34,7 @@ nav:
   - Algorithm: algorithm.md
   - Data: datasets.md
   - Results (quick profile): results.md
+  - "The reproduction: what the standard benchmark says": reproduction.md
   - Results (standard profile, in progress): standard/results.md
   - "Beyond the paper: the benchmark so far": beyond-the-paper.md
   - Results (beyond the paper, in progress): beyond/results.md
