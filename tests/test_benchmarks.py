@@ -1276,6 +1276,16 @@ def test_weight_ranking_reads_the_saved_estimators_and_weights_of_a_run(first_ru
         weights_file.write_bytes(saved)
 
 
+def test_weight_ranking_lists_only_the_pairs_asked_for(first_run, capsys):
+    """``--pairs GLOB``: one task's rows, without loading the others' data."""
+    (path,) = [p for p in (first_run / "density").glob("*.pt") if not p.name.endswith(".weights.pt")]
+    weight_ranking.main([str(first_run), "--markdown", "--pairs", "*no-such-task*"])
+    assert len(capsys.readouterr().out.splitlines()) == 2  # the header only
+    weight_ranking.main([str(first_run), "--markdown", "--pairs", f"*{path.stem}"])
+    (row,) = capsys.readouterr().out.splitlines()[2:]
+    assert row.startswith(f"| {path.stem} |")
+
+
 def test_warm_start_curves_records_every_variant_once_and_resumes(bench, tmp_path):
     """benchmarks/tools/warm_start_curves.py: TD3 from scratch, warm-started, and warm-started with the critic remedy,
     each a curve from step 0; a rerun skips what is recorded; the plot is drawn from the records."""

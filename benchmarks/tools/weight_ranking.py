@@ -1,7 +1,7 @@
 """How well the density weight W ranks the episodes of D^ by the return it never saw, per task, from the estimator
 pairs a benchmark saved (``<out>/density/*.pt`` and their ``.weights.pt``; no training, W is not recomputed).
 
-    python benchmarks/tools/weight_ranking.py results/beyond [--markdown]
+    python benchmarks/tools/weight_ranking.py results/beyond [--markdown] [--pairs GLOB]
 
 For each estimator pair: Spearman's rank correlation between an episode's mean -W and its return
 (``sb3_adr.weight_export.episode_ranking``, as ``sb3-adr weights`` reports it for a saved model), and the mean
@@ -57,12 +57,15 @@ def ranking(density_path: Path) -> dict:
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path, help="a run_all.py output folder (it holds density/)")
     parser.add_argument("--markdown", action="store_true", help="one table row per pair instead of JSON lines")
-    args = parser.parse_args()
-    paths = sorted(p for p in (args.out / "density").glob("*.pt") if not p.name.endswith(".weights.pt"))
+    parser.add_argument(
+        "--pairs", default="*", help="only the pairs whose name matches (e.g. '*hopper-medium-expert*')"
+    )
+    args = parser.parse_args(argv)
+    paths = sorted(p for p in (args.out / "density").glob(f"{args.pairs}.pt") if not p.name.endswith(".weights.pt"))
     if args.markdown:
         print("| estimator pair | D^ | n_demos | episodes | Spearman(-mean W, return) | Spearman(-mean W, length) "
               "| top 10% return | mean return |")  # fmt: skip
