@@ -41,6 +41,14 @@ def test_codebook_usage_reads_a_saved_pair_and_its_saved_weights(hopper_ids, tmp
     assert table.count("\n") == 5 and table.count("| pair |") == 1 and "| P^ | D* |" in table
 
 
+def test_codebook_usage_reads_only_the_pairs_asked_for(tmp_path, capsys):
+    """``--pairs GLOB`` reads no pair it does not match (a broken one here: reading it would fail)."""
+    (tmp_path / "density").mkdir()
+    (tmp_path / "density" / "other-task__s0.pt").write_bytes(b"not a pair")
+    codebook_usage.main([str(tmp_path), "--pairs", "*this-task*"])
+    assert capsys.readouterr().out.strip() == ""
+
+
 def test_codebook_usage_trains_a_default_and_a_restarting_pair(hopper_ids, capsys):
     dataset, demos = hopper_ids
     codebook_usage.main(["--train", dataset, demos, "--n-demos", "3", "--steps", "20"])

@@ -1,6 +1,6 @@
 """How many codebook vectors the VQ-VAE estimators use on D* and D^, and how well W tells D* from D^.
 
-    python benchmarks/tools/codebook_usage.py results/beyond [more output folders] [--markdown]
+    python benchmarks/tools/codebook_usage.py results/beyond [more output folders] [--markdown] [--pairs GLOB]
     python benchmarks/tools/codebook_usage.py --train DATASET DEMONSTRATIONS [--n-demos 5] [--steps 5000] [--seed 0]
 
 The first form reads the estimator pairs a benchmark saved (``<out>/density/*.pt``, with their ``.json`` and
@@ -98,13 +98,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=5000, help="estimator steps of each trained pair")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--markdown", action="store_true", help="one table row per pair instead of JSON lines")
+    parser.add_argument("--pairs", default="*", help="only the saved pairs whose name matches (e.g. '*hopper*__s0')")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.train:
         rows = train_pairs(*args.train, args.n_demos, args.steps, args.seed)
     else:
         paths = sorted(
-            p for out in args.out for p in (out / "density").glob("*.pt") if not p.name.endswith(".weights.pt")
+            p
+            for out in args.out
+            for p in (out / "density").glob(f"{args.pairs}.pt")
+            if not p.name.endswith(".weights.pt")
         )
         rows = [saved_pair(path) for path in paths]
     print(markdown(rows) if args.markdown else "\n".join(json.dumps(row) for row in rows))
