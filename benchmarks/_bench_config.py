@@ -20,8 +20,11 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 NON_SUITE_FILES = {"profiles.yaml", "algorithms.yaml", "published.yaml"}
 # What trains an algorithm: sb3_adr's ADR, or d3rlpy in its own virtual environment (_bench_oracle.py).
 ENGINES = ("sb3_adr", "d3rlpy")
-# The task domains the d3rlpy engine can run: envs of plain gymnasium[mujoco] (no gymnasium-robotics there).
-ORACLE_DOMAINS = ("gym_mujoco",)
+# The task domains the d3rlpy engine can run. Its environment (gymnasium 1.0, no gymnasium-robotics) makes the
+# Gym-MuJoCo envs and evaluates there; on Adroit it exports its policy at every evaluation and the project's
+# process evaluates it (_bench_oracle.py). Kitchen's Dict observations are not exported.
+ORACLE_DOMAINS = ("gym_mujoco", "adroit")
+ORACLE_ENV_DOMAINS = ("gym_mujoco",)  # the domains whose envs the oracle environment itself can make
 
 
 class ConfigError(ValueError):
@@ -334,7 +337,7 @@ def _read_algorithms(path: Path) -> dict[str, Algorithm]:
         if algorithm.engine == "d3rlpy" and not oracle_domains_ok:
             raise ConfigError(
                 f"{path}: {algorithm.name} (engine d3rlpy) needs `domains` within {list(ORACLE_DOMAINS)}: its "
-                "environment has no gymnasium-robotics and its evaluation records no success rate."
+                "data export takes Box observations only (Kitchen's are dicts)."
             )
     return algorithms
 

@@ -7,6 +7,11 @@ this module writes D (with rewards and episode ends) and the run's spec, starts 
 turns its output into the same runs.jsonl record as every other algorithm's (same evaluation seeds, same
 reference scores, same final / max protocol). The subprocess checkpoints after every evaluation (weights,
 optimisers, scalers and random streams), so a killed oracle run resumes with the numbers of an uninterrupted one.
+
+The oracle environment makes the Gym-MuJoCo envs and evaluates there. It has no gymnasium-robotics (whose
+releases that make Adroit's v1 envs need a newer gymnasium than d3rlpy's), so on Adroit the subprocess saves its
+greedy policy as TorchScript at every evaluation point and this process runs the episodes, in the env every
+other algorithm is evaluated in (success rates included).
 """
 
 from __future__ import annotations
@@ -14,10 +19,13 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _bench_config import ORACLE_ENV_DOMAINS
 from _bench_io import REPO_ROOT, atomic_write_text
 from _bench_plan import RunJob
 
@@ -124,9 +132,13 @@ def run_oracle(
     expert_states: np.ndarray,
     log,
     max_evaluations: int | None = None,
+    evaluate_policy: Callable[[Any, list[int]], dict[str, float]] | None = None,
 ) -> tuple[dict[str, Any], np.ndarray] | None:
     """Train and evaluate ``job`` in the oracle environment; its state (evaluations, wall time) and the policy's
     actions on ``expert_states``, or ``None`` when ``max_evaluations`` stopped it early (it resumes next time).
+
+    :param evaluate_policy: ``(policy, episode seeds) -> evaluation``, this process's evaluation of a policy with
+        ``predict``; needed where the oracle environment cannot make the task's env (not Gym-MuJoCo)
     """
     reason = oracle_unavailable()
     if reason is not None:
@@ -161,7 +173,11 @@ def run_oracle(
         "run_dir": str(folder),
         "stop_after": max_evaluations,
         "threads": 1,
+        "evaluate_here": job.task.domain in ORACLE_ENV_DOMAINS,
     }
+    if not spec["evaluate_here"] and evaluate_policy is None:
+        raise ValueError(f"{job.task.name} ({job.task.domain}): the oracle environment cannot make its env; pass "
+                         "evaluate_policy to evaluate the exported policies here.")  # fmt: skip
     spec_path = folder / "spec.json"
     atomic_write_text(spec_path, json.dumps(spec, indent=1))
     log_path = log.folder / "oracle.log"
@@ -182,7 +198,51 @@ def run_oracle(
     state = json.loads((folder / "state.json").read_text())
     if len(state["evaluations"]) < job.profile.updates // job.profile.eval_every:
         return None
+    if not spec["evaluate_here"]:
+        state = _evaluate_exported(state, folder, episode_seeds, evaluate_policy, log)
     return state, np.load(folder / "actions.npz")["policy_actions"]
+
+
+class ExportedPolicy:
+    """A policy the oracle environment saved (d3rlpy's ``save_policy``: TorchScript of its greedy action), with
+    the ``predict`` the evaluation calls. The file is one this benchmark's own subprocess wrote. torch 2.13 marks
+    ``torch.jit.load`` deprecated (a warning, silenced here; TorchScript is what d3rlpy 2.8 exports): should a
+    later torch drop it, the Adroit oracle test fails and says so."""
+
+    def __init__(self, path: Path) -> None:
+        import warnings
+
+        import torch
+
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*torch.jit.load.*deprecated", category=DeprecationWarning)
+            self.module = torch.jit.load(str(path), map_location="cpu")
+
+    def predict(self, observation, deterministic: bool = True):
+        import torch
+
+        with torch.no_grad():
+            action = self.module(torch.as_tensor(np.asarray(observation, dtype=np.float32)[None]))
+        return action.numpy()[0], None
+
+
+def _evaluate_exported(state: dict[str, Any], folder: Path, episode_seeds, evaluate_policy, log) -> dict[str, Any]:
+    """Evaluate each exported policy here, once: the results are kept in ``evaluations_here.json`` (by update), so
+    a run stopped during this resumes where it stopped."""
+    path = folder / "evaluations_here.json"
+    done = {int(update): result for update, result in json.loads(path.read_text()).items()} if path.exists() else {}
+    evaluations = []
+    for index, entry in enumerate(state["evaluations"]):
+        update = int(entry["update"])
+        if update not in done:
+            start = time.time()
+            result = evaluate_policy(ExportedPolicy(folder / entry["policy"]), episode_seeds[index])
+            done[update] = {**result, "wall_s": time.time() - start}
+            atomic_write_text(path, json.dumps(done))
+            log.info("update %d: score %.2f (exported policy, evaluated here)", update, result["score"])
+        evaluations.append({**entry, **{k: v for k, v in done[update].items() if k != "wall_s"}})
+    eval_wall_s = sum(result["wall_s"] for result in done.values())
+    return {**state, "evaluations": evaluations, "eval_wall_s": eval_wall_s, "wall_s": state["wall_s"] + eval_wall_s}
 
 
 def _check_settings(folder: Path, job: RunJob) -> None:

@@ -173,14 +173,19 @@ def _train_oracle_run(job: RunJob, log: RunLog, max_evaluations: int | None) -> 
     from _bench_oracle import run_oracle
 
     dataset, demonstrations, env = resolve(job.task)
-    env.close()  # the oracle environment makes its own from the spec (its gymnasium is another version)
     data = fingerprints(dataset, demonstrations)
     _set_aside_earlier_outputs(job, log)  # (an unfinished oracle run has no action sample yet: only a finished one)
     reference = task_reference(job.task, dataset)
     n_evaluations = job.profile.updates // job.profile.eval_every
     seeds = [episode_seeds(job.seed, i, job.profile.eval_episodes) for i in range(n_evaluations)]
     expert_states, expert_actions, n_sample = _expert_sample(demonstrations, job.task.n_demos)
-    result = run_oracle(job, dataset, demonstrations, env.spec, reference, seeds, expert_states, log, max_evaluations)
+    try:  # the oracle environment makes its own env from the spec where it can (Gym-MuJoCo), else this one serves
+        result = run_oracle(
+            job, dataset, demonstrations, env.spec, reference, seeds, expert_states, log, max_evaluations,
+            evaluate_policy=lambda policy, its_seeds: evaluate(policy, env, job.task, reference, its_seeds),
+        )  # fmt: skip
+    finally:
+        env.close()
     if result is None:
         log.info("stopping after %d evaluations as asked; the checkpoint resumes the run", max_evaluations)
         return None

@@ -12,8 +12,11 @@ Inputs (``--spec SPEC.json``): ``data`` (an ``.npz`` with observations, actions,
 transitions of D with each episode's last one flagged), ``expert_states`` (an ``.npz`` whose ``observations``
 get the policy's actions for the report's Figure-2 analogue), ``algorithm`` (``iql`` or ``cql``),
 ``hyperparameters``, ``env_id``, ``env_kwargs``, ``max_episode_steps``, ``reference``, ``updates``,
-``eval_every``, ``episode_seeds`` (one list per evaluation), ``seed``, ``run_dir``, ``threads`` and ``stop_after``
-(stop after this many evaluations in this call, for tests of resumption; ``None``: run to the end).
+``eval_every``, ``episode_seeds`` (one list per evaluation), ``seed``, ``run_dir``, ``threads``, ``stop_after``
+(stop after this many evaluations in this call, for tests of resumption; ``None``: run to the end) and
+``evaluate_here`` (default true; false for envs this environment cannot make, gymnasium-robotics' Adroit: then
+each evaluation point saves the greedy policy as TorchScript, ``policies/update_<update>.pt``, d3rlpy's
+``save_policy``, and the project's process runs the episodes).
 
 Outputs in ``run_dir``: after every evaluation a checkpoint ``step_<update>/`` (``model.d3``: weights, optimisers,
 lr schedule and fitted scalers; ``random_states.pkl``: numpy, torch and ``random`` streams) and ``state.json``
@@ -94,6 +97,17 @@ def evaluate(algo, env, seeds: list[int], reference: list[float]) -> dict[str, f
     return {"score": float(scores.mean()), "score_std": float(scores.std()), "return": float(np.mean(returns))}
 
 
+def export_policy(algo, run_dir: Path, update: int) -> str:
+    """The greedy policy as TorchScript (d3rlpy's ``save_policy``; what ``algo.predict`` computes), for an env this
+    environment cannot make; its path relative to ``run_dir``. Written to a temporary name, then renamed."""
+    folder = run_dir / "policies"
+    folder.mkdir(exist_ok=True)
+    name = f"update_{update:010d}.pt"
+    algo.save_policy(str(folder / f".{name}.tmp.pt"))
+    (folder / f".{name}.tmp.pt").replace(folder / name)
+    return f"policies/{name}"
+
+
 def _random_states() -> dict[str, Any]:
     """Every random stream d3rlpy draws from (batches: numpy; sampled actions: torch), for an exact resume."""
     import torch
@@ -158,7 +172,9 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
         state = {"evaluations": [], "wall_s": 0.0, "eval_wall_s": 0.0, "resumed": 0, "d3rlpy": d3rlpy.__version__}
     elif len(state["evaluations"]) < n_evaluations:
         state["resumed"] += 1
-    env = gym.make(spec["env_id"], max_episode_steps=spec.get("max_episode_steps"), **spec.get("env_kwargs", {}))
+    evaluate_here = spec.get("evaluate_here", True)
+    if evaluate_here:
+        env = gym.make(spec["env_id"], max_episode_steps=spec.get("max_episode_steps"), **spec.get("env_kwargs", {}))
     eval_every, stop_after = int(spec["eval_every"]), spec.get("stop_after")
     first = len(state["evaluations"])
     for evaluation in range(first, n_evaluations):
@@ -174,14 +190,20 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
             show_progress=False,
             save_interval=10**9,
         )
+        update = (evaluation + 1) * eval_every
         eval_start = time.time()
-        result = evaluate(algo, env, spec["episode_seeds"][evaluation], spec["reference"])
-        state["evaluations"].append({"update": (evaluation + 1) * eval_every, **result})
+        if evaluate_here:
+            result = evaluate(algo, env, spec["episode_seeds"][evaluation], spec["reference"])
+            print(f"update {update}: score {result['score']:.2f}", flush=True)
+        else:
+            result = {"policy": export_policy(algo, run_dir, update)}
+            print(f"update {update}: policy saved to {result['policy']}", flush=True)
+        state["evaluations"].append({"update": update, **result})
         state["eval_wall_s"] += time.time() - eval_start
         state["wall_s"] += time.time() - start
-        print(f"update {(evaluation + 1) * eval_every}: score {result['score']:.2f}", flush=True)
         save_checkpoint(algo, state, run_dir)
-    env.close()
+    if evaluate_here:
+        env.close()
     expert_states = np.load(spec["expert_states"])["observations"].astype(np.float32)
     np.savez_compressed(run_dir / "actions.npz", policy_actions=algo.predict(expert_states))
     return state

@@ -938,10 +938,15 @@ def test_oracle_runs_only_on_their_domains_never_stacked_and_keep_adr_hashes(ben
     algorithms = _bench_config.resolve_algorithms(config, ["adr_upper_bound", "iql_oracle", "cql_oracle"])
     plan = _bench_plan.make_plan(tasks, algorithms, [0, 2], config.profiles["smoke"], "unused")
     oracle_runs = [r for r in plan.runs if r.algorithm.engine == "d3rlpy"]
-    assert {r.task.name for r in oracle_runs} == {"hopper-medium"} and len(oracle_runs) == 4
+    tasks_of = {
+        name: {r.task.name for r in oracle_runs if r.algorithm.name == f"{name}_oracle"} for name in ("iql", "cql")
+    }
+    assert tasks_of == {"iql": {"hopper-medium", "door-synthetic"}, "cql": {"hopper-medium"}}  # algorithms.yaml
+    assert len(oracle_runs) == 6
     assert all(r.density is None for r in oracle_runs)
     assert all(isinstance(u, _bench_plan.RunJob) for u in _bench_plan.stack_seeds(oracle_runs))
-    assert len({r.settings_hash for r in oracle_runs if r.seed == 0}) == 2  # IQL and CQL differ
+    hopper_seed0 = [r for r in oracle_runs if r.seed == 0 and r.task.name == "hopper-medium"]
+    assert len({r.settings_hash for r in hopper_seed0}) == 2  # IQL and CQL differ
     adr = next(r for r in plan.runs if r.algorithm.name == "adr_upper_bound" and r.seed == 0)
     # The hash of an ADR run is what it was before the oracle existed (finished runs stay finished).
     import hashlib
@@ -971,7 +976,7 @@ def test_oracle_runs_are_skipped_with_the_fix_when_their_environment_is_missing(
     [
         ("{engine: d3rlpy, domains: [gym_mujoco], engine_kwargs: {}}", "engine_kwargs.algorithm"),
         ("{engine: d3rlpy, engine_kwargs: {algorithm: iql}}", "domains"),
-        ("{engine: d3rlpy, domains: [adroit], engine_kwargs: {algorithm: iql}}", "domains"),
+        ("{engine: d3rlpy, domains: [kitchen], engine_kwargs: {algorithm: iql}}", "domains"),
         ("{engine: torchrl}", "engine"),
     ],
 )
@@ -1039,6 +1044,49 @@ def test_iql_oracle_trains_resumes_exactly_and_records_like_every_algorithm(benc
     assert "| iql_oracle |" in text.split("### Aggregates")[0] and "**true rewards**" in text
     assert "`iql_oracle` (oracle: true rewards)" in text
     assert "| iql_oracle |" not in text.split("### Aggregates")[1].split("### Learning curves")[0]
+
+
+@needs_oracle_env
+def test_iql_oracle_on_adroit_is_evaluated_here_from_its_exported_policies(bench, tmp_path):
+    """The oracle environment cannot make Adroit's envs: it saves its policy at every evaluation point and this
+    process evaluates it, success rates included; a run stopped before the end resumes to the same numbers."""
+    import dataclasses
+
+    from _bench_data import episode_seeds, evaluate, resolve
+    from _bench_oracle import ExportedPolicy
+
+    from sb3_adr.datasets import collect_episodes, write_dataset
+
+    episodes = collect_episodes("AdroitHandDoor-v1", None, n_episodes=2, seed=0)
+    write_dataset(
+        "tiny/door/oracle-v0", episodes, env_id="AdroitHandDoor-v1", ref_min_score=-56.5, ref_max_score=2880.6
+    )
+    suite = tmp_path / "door.yaml"
+    suite.write_text(
+        "suite: tinydoor\ndefaults: {domain: adroit, n_demos: 1, success_rate: true}\ntasks:\n  door-human:\n"
+        "    env_id: AdroitHandDoor-v1\n    tiny: {dataset: tiny/door/oracle-v0, demonstrations: tiny/door/oracle-v0}\n"
+    )
+    config = _bench_config.load_config(extra_suites=[str(suite)])
+    (task,) = _bench_config.select_tasks(config, "tiny", ["door-*"])
+    algorithms = _bench_config.resolve_algorithms(config, ["iql_oracle"])
+    profile = dataclasses.replace(config.profiles["smoke"], eval_episodes=1)
+    (run,) = _bench_plan.make_plan([task], algorithms, [0], profile, tmp_path / "stopped").runs
+    assert _bench_worker.train_run(run, max_evaluations=2) is None  # stopped after two evaluation points
+    folder = tmp_path / "stopped" / "checkpoints" / run.key
+    assert sorted(p.name for p in (folder / "policies").iterdir()) == ["update_0000000050.pt", "update_0000000100.pt"]
+    record = _bench_worker.train_run(run)
+    assert record["resumed"] == 1 and [u for u, _ in record["evaluations"]] == [50, 100, 150, 200]
+    assert [u for u, _ in record["success_rates"]] == [50, 100, 150, 200] and 0 <= record["final_success_rate"] <= 1
+    (straight,) = _bench_plan.make_plan([task], algorithms, [0], profile, tmp_path / "straight").runs
+    uninterrupted = _bench_worker.train_run(straight)
+    assert record["evaluations"] == uninterrupted["evaluations"] and record["evaluation_returns"] == uninterrupted[
+        "evaluation_returns"]  # fmt: skip
+    # The scores are this process's episodes of the exported policy: the same episodes here give the same return.
+    _, _, env = resolve(task)
+    last = ExportedPolicy(folder / "policies" / "update_0000000200.pt")
+    again = evaluate(last, env, task, tuple(record["reference"]), episode_seeds(0, 3, profile.eval_episodes))
+    env.close()
+    assert again["return"] == record["evaluation_returns"][-1][1]
 
 
 def test_benchmark_files_overwritten_in_place_keep_their_permissions(tmp_path):

@@ -110,13 +110,15 @@ dwbc:
 # appendix, OOD analysis), through d3rlpy 2.8 in its own virtual environment (`make oracle-venv`: d3rlpy pins
 # gymnasium 1.0.0); run_all.py skips them, saying so, when that environment is missing. Hyper-parameters are
 # d3rlpy's reproduction settings for D4RL locomotion (not tuned here); the budget (updates, evaluations) is the
-# profile's, like every other algorithm's. Gym-MuJoCo tasks only: the oracle environment has no gymnasium-robotics
-# (Adroit, Kitchen), and its evaluation records no success rate.
+# profile's, like every other algorithm's. Gym-MuJoCo and Adroit tasks (not Kitchen, whose observations are
+# dicts): the oracle environment has no gymnasium-robotics, so on Adroit it exports its policy at every evaluation
+# point and the project's process evaluates it, success rate included (benchmarks/_bench_oracle.py). IQL's
+# settings are the same on Adroit (the IQL paper used temperature 0.5 and policy dropout 0.1 there: not applied).
 iql_oracle:
   label: IQL (oracle, true rewards; d3rlpy)
   role: oracle
   engine: d3rlpy
-  domains: [gym_mujoco]
+  domains: [gym_mujoco, adroit]
   engine_kwargs:
     algorithm: iql
     actor_learning_rate: 3.0e-4

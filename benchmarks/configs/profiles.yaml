@@ -60,8 +60,9 @@ profiles:
       profile was meant to fit on 2 cores: a task fits them (1-2.5 h for its 32 runs), the 12 tasks do not; the
       budget was kept so that the runs already recorded stay comparable. door-human and door-cloned (LfD(1), D*
       = the best episode of D^ itself, as the paper; local data made by `sb3-adr datasets adroit` from the DAPG
-      release) were added on 2026-12-18 and have not run yet; the IQL oracle skips them (its environment has no
-      gymnasium-robotics).
+      release) were added on 2026-12-18 and have not run yet; the IQL oracle runs on them since 2026-12-24 (its
+      environment has no gymnasium-robotics: it exports its policy at every evaluation point and the project's
+      process evaluates it).
     source: local
     tasks: [gym_mujoco, door-human, door-cloned]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
