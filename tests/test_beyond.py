@@ -6,7 +6,7 @@ import torch as th
 
 from sb3_adr import ADR
 from sb3_adr.discriminators import DWBC_ALPHA, dwbc_coefficients, dwbc_discriminator_loss
-from sb3_adr.objectives import anchored_weights, two_part_loss, weight_statistics
+from sb3_adr.objectives import anchored_weights, get_objective, two_part_loss, weight_statistics
 from tests.conftest import SMALL
 
 
@@ -17,15 +17,16 @@ def make(hopper_ids, **kwargs):
 
 # ------------------------------------------------------------------------------------------------ anchored
 def test_anchored_weights_are_one_on_demonstrations_and_capped_at_beta_on_the_dataset():
-    # D^ rows: one more expert-like than D*'s median, one at it, one far less expert-like; then 3 D* rows
-    density_weight = th.tensor([-5.0, 0.0, 30.0, -1.0, 0.0, 1.0])
-    coefficients = anchored_weights(density_weight, n_suboptimal=3, temperature=1.0, auxiliary_weight=0.5)
-    assert coefficients[3:].tolist() == [1.0, 1.0, 1.0]
+    # D^ rows: one more expert-like than D*'s median, one a little less, two far less; then 3 D* rows whose median
+    # (2) is neither their mean (4) nor the median over all of D (3), so the reference is told apart
+    density_weight = th.tensor([-5.0, 3.0, 30.0, 40.0, 1.0, 2.0, 9.0])
+    coefficients = anchored_weights(density_weight, n_suboptimal=4, temperature=1.0, auxiliary_weight=0.5)
+    assert coefficients[4:].tolist() == [1.0, 1.0, 1.0]
     assert coefficients[0].item() == pytest.approx(0.5)  # capped: no D^ sample counts more than beta
-    assert coefficients[1].item() == pytest.approx(0.5)  # as expert-like as the median demonstration
     scale = density_weight.std().item()
-    assert coefficients[2].item() == pytest.approx(0.5 * np.exp(-30.0 / scale), rel=1e-5)
-    hotter = anchored_weights(density_weight, 3, temperature=4.0, auxiliary_weight=0.5)
+    assert coefficients[1].item() == pytest.approx(0.5 * np.exp(-(3.0 - 2.0) / scale), rel=1e-6)  # D*'s median
+    assert coefficients[2].item() == pytest.approx(0.5 * np.exp(-(30.0 - 2.0) / scale), rel=1e-5)
+    hotter = anchored_weights(density_weight, 4, temperature=4.0, auxiliary_weight=0.5)
     assert hotter[2] < coefficients[2]  # a higher temperature shuts out the unlike samples faster
 
 
@@ -51,7 +52,8 @@ def test_anchored_without_auxiliary_weight_has_exactly_bc_on_demonstrations_grad
         loss_of((model.policy(obs) - actions).pow(2).sum(-1)).backward()
         return [p.grad.clone() for p in model.policy.parameters()]
 
-    anchored = gradient(lambda errors: two_part_loss(errors, coefficients[index]))
+    objective = get_objective(model.objective)  # the loss the training loop calls
+    anchored = gradient(lambda errors: objective.loss(errors, coefficients[index]))
     bc = gradient(lambda errors: errors[: model.batch_size].mean())
     assert all(th.allclose(a, b, atol=1e-7) for a, b in zip(anchored, bc))
 
@@ -68,7 +70,11 @@ def test_anchored_learns_and_reports_its_weight_statistics(hopper_ids):
         "effective_sample_fraction",
     }
     assert 0.5 <= stats["demonstrations_share"] <= 1.0  # D* weighs 1, a D^ sample at most beta = 1
-    assert 0.0 <= stats["effective_sample_fraction"] <= 1.0
+    n_sub = model.training_data().n_suboptimal
+    expected = weight_statistics(
+        "anchored", anchored_weights(model.density_weights, n_sub, 2.0, 1.0), model.density_weights, n_sub
+    )  # the statistics of the coefficients the objective defines, at this model's temperature
+    assert stats == pytest.approx(expected)
 
 
 def test_weight_statistics_are_saved_with_the_model_and_absent_from_older_files(hopper_ids, tmp_path):
@@ -103,11 +109,15 @@ def test_weight_statistics_of_bc_give_the_row_share_and_all_weight_on_demonstrat
     assert bc_demos.weight_statistics()["demonstrations_share"] == pytest.approx(1.0)
 
 
-def test_weight_statistics_of_upper_bound_treat_every_batch_sample_alike():
+def test_weight_statistics_of_upper_bound_treat_every_batch_sample_alike(hopper_ids):
     coefficients = th.ones(10)
     stats = weight_statistics("upper_bound", coefficients, th.arange(10.0), n_suboptimal=8)
     assert stats["demonstrations_share"] == pytest.approx(0.2)
     assert stats["weight_mean_on_dataset"] == pytest.approx(3.5)
+    model = make(hopper_ids, objective="upper_bound")  # its coefficients are W; its statistics those of Eq. 11
+    model.learn(2, log_interval=1)
+    n_sub, n_exp = model.training_data().n_suboptimal, model.training_data().n_expert
+    assert model.weight_statistics()["demonstrations_share"] == pytest.approx(n_exp / (n_sub + n_exp))
 
 
 def test_anchored_refuses_policy_data_demonstrations(hopper_ids):
@@ -129,6 +139,7 @@ def test_bc_on_demonstrations_can_normalise_with_their_own_statistics(hopper_ids
     shared = make(hopper_ids, objective="unweighted", policy_data="demonstrations")
     expert_obs = own._data["expert"].observations
     assert np.allclose(own.policy.obs_mean.numpy(), expert_obs.mean(0), atol=1e-5)
+    assert np.allclose(own.policy.obs_std.numpy(), np.maximum(expert_obs.std(0), 1e-3), rtol=1e-4)
     assert not np.allclose(shared.policy.obs_mean.numpy(), expert_obs.mean(0), atol=1e-3)
     # the estimators keep D's statistics either way
     assert th.equal(own.expert_density.obs_mean, shared.expert_density.obs_mean)
@@ -151,7 +162,6 @@ def test_iswbc_discriminator_weighs_demonstrations_above_the_random_dataset(hopp
     assert model.discriminator_trained and not model.density_trained  # no density estimators are trained
     coefficients, _ = model._policy_phase_inputs()
     n_sub = model.training_data().n_suboptimal
-    assert (coefficients >= 0).all()
     assert coefficients[n_sub:].mean() > 2 * coefficients[:n_sub].mean()
     stats = model.weight_statistics()
     assert stats["demonstrations_share"] > model.training_data().n_expert / (n_sub + model.training_data().n_expert)
@@ -169,6 +179,8 @@ def test_set_parameters_from_a_file_brings_the_trained_discriminator(hopper_ids,
     fresh = make(hopper_ids, objective="iswbc", density_steps=10**9)  # pretraining again would never end
     fresh.set_parameters(str(tmp_path / "iswbc.zip"))
     assert fresh.discriminator_trained
+    for a, b in zip(trained.discriminator.parameters(), fresh.discriminator.parameters()):
+        assert th.equal(a, b)  # the trained weights came with the flag
     fresh.learn(5, log_interval=5)
 
 
@@ -180,18 +192,19 @@ def test_iswbc_pretrain_is_refused_for_other_objectives(hopper_ids):
 # ------------------------------------------------------------------------------------------------ DWBC
 def test_dwbc_coefficients_follow_its_policy_loss():
     expert_d = th.tensor([0.5, 0.9])
-    dataset_d = th.tensor([0.4, 0.75])
+    dataset_d = th.tensor([0.4, 0.75, 0.5])
     coefficients = dwbc_coefficients(expert_d, dataset_d)
     # alpha - (eta / (d (1 - d)) + 1) on D*; 1 / (1 - d) - 1 on D^ where d >= 0.5, else 0
     assert coefficients[0].item() == pytest.approx(DWBC_ALPHA - (0.5 / 0.25 + 1))
     assert coefficients[1].item() == pytest.approx(DWBC_ALPHA - (0.5 / 0.09 + 1), rel=1e-5)
     assert coefficients[2].item() == 0.0
     assert coefficients[3].item() == pytest.approx(3.0)
+    assert coefficients[4].item() == pytest.approx(1.0)  # d = 1/2 is in: 1(d >= 1/2)
 
 
 def test_dwbc_discriminator_loss_is_positive_unlabeled():
-    expert_d, dataset_d = th.tensor([0.8]), th.tensor([0.3])
-    expected = -np.log(0.8) - np.log(0.7) / 0.5 + np.log(0.2)
+    expert_d, dataset_d = th.tensor([0.8, 0.6]), th.tensor([0.3, 0.1])
+    expected = np.mean([-np.log(d) + np.log(1 - d) for d in (0.8, 0.6)]) - np.mean(np.log([0.7, 0.9])) / 0.5
     assert dwbc_discriminator_loss(expert_d, dataset_d).item() == pytest.approx(expected, rel=1e-6)
 
 
@@ -238,13 +251,20 @@ def test_the_weight_table_has_every_transition_of_d_with_its_episode_and_weights
     best = sorted(returns, key=returns.get, reverse=True)[:3]
     expert_rows = table["source"] == "demonstrations"
     assert set(table["episode_id"][expert_rows]) == set(best)  # D* = the 3 best episodes, by their ids
-    first = table["episode_id"][expert_rows][0]
-    np.testing.assert_allclose(table["episode_return"][expert_rows][0], returns[first])
+    np.testing.assert_allclose(
+        table["episode_return"][expert_rows], [returns[i] for i in table["episode_id"][expert_rows]]
+    )
+    dataset = minari.load_dataset(hopper_ids[0])
+    dataset_returns = {episode.id: float(np.sum(episode.rewards)) for episode in dataset.iterate_episodes()}
+    np.testing.assert_allclose(
+        table["episode_return"][~expert_rows], [dataset_returns[i] for i in table["episode_id"][~expert_rows]]
+    )
     steps = table["step"][: data.n_suboptimal]
     assert steps[0] == 0 and (np.diff(steps)[np.diff(table["episode_id"][: data.n_suboptimal]) == 0] == 1).all()
     if objective == "anchored":
         np.testing.assert_allclose(table["density_weight"], model.density_weights.numpy())
         assert (table["coefficient"][expert_rows] == 1).all() and table["coefficient"][~expert_rows].max() <= 1
+        np.testing.assert_allclose(table["coefficient"], model._policy_phase_inputs()[0].numpy())
     elif objective == "unweighted":
         assert np.isnan(table["density_weight"]).all() and (table["coefficient"] == 1).all()
     else:

@@ -30,7 +30,7 @@ def test_every_candidate_is_projected_on_the_same_directions_whatever_its_rollou
     demo = rng.standard_normal((6000, 3))
     short, long = demo[:3000] + 0.5, np.concatenate([demo[:3000], demo[:3000]]) + 0.5
     # the long rollout repeats the short one: same distribution, so the same distance (up to subsampling)
-    assert rollout_state_distance(long, demo) == pytest.approx(rollout_state_distance(short, demo), rel=0.1)
+    assert rollout_state_distance(long, demo) == pytest.approx(rollout_state_distance(short, demo), rel=0.03)
 
 
 def test_distance_refuses_states_of_other_dimensions():
@@ -44,6 +44,9 @@ def test_selection_takes_the_smallest_mean_distance_and_the_first_on_ties():
     assert select_by_state_distance({"bc": [1.0, 2.0], "anchored": [1.5, 1.5], "other": 4.0}) == "bc"
     assert select_by_state_distance({"bc": 1.0, "anchored": 0.5}) == "anchored"
     assert select_by_state_distance({"bc": 1.0, "anchored": float("nan")}) == "bc"
+    assert select_by_state_distance({"bc": float("nan"), "anchored": 1.0}) == "anchored"  # a NaN is never chosen
+    with pytest.raises(ValueError, match="finite"):
+        select_by_state_distance({"bc": float("nan")})
     with pytest.raises(ValueError):
         select_by_state_distance({})
 
@@ -86,7 +89,7 @@ def test_selection_never_reads_a_reward(hopper_ids):
         model.learn(10, log_interval=10)
     env = _PoisonedRewards(gym.make("Hopper-v5", max_episode_steps=30))
     chosen, distances = select_model(models, env, n_episodes=2)
-    assert chosen in models and set(distances) == set(models)
+    assert set(distances) == set(models) and chosen == min(distances, key=distances.get)
     assert all(np.isfinite(value) and value >= 0 for value in distances.values())
     with pytest.raises(AssertionError, match="read a reward"):
         float(_Untouchable())  # the poison works: a criterion that summed rewards would have failed above

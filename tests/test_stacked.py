@@ -142,7 +142,9 @@ def test_stacked_runs_match_separate_runs_statistically(hopper_ids):
 
 def test_a_stacked_model_predicts_and_saves_on_its_own(hopper_ids, tmp_path):
     models = [make(hopper_ids, seed) for seed in SEEDS[:2]]
+    before = [p.clone() for p in models[1].policy.parameters()]
     learn_stacked(models, 30)
+    assert all(not th.equal(a, b) for a, b in zip(before, models[1].policy.parameters()))  # trained, written back
     models[1].save(tmp_path / "seed2")
     loaded = ADR.load(tmp_path / "seed2")
     obs = models[1].training_data().observations[:5].numpy()

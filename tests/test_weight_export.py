@@ -14,6 +14,7 @@ def test_spearman_is_one_for_the_same_order_and_handles_ties():
     assert spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
     assert spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
     assert spearman([1, 1, 2], [5, 5, 9]) == pytest.approx(1.0)
+    assert spearman([1, 1, 2], [1, 2, 3]) == pytest.approx(np.sqrt(3) / 2)  # tied values share their mean rank
     assert np.isnan(spearman([1, 1], [2, 3]))
 
 
@@ -49,6 +50,13 @@ def test_the_weights_command_writes_every_transition_and_the_figure(hopper_ids, 
     with open(tmp_path / "w.csv") as file:
         rows = list(csv.reader(file))
     assert tuple(rows[0]) == COLUMNS and len(rows) == 1 + len(model.training_data())
+    table = model.weight_table()
+    for index, name in enumerate(COLUMNS):  # every column holds the model's values, in its place
+        column = [row[index] for row in rows[1:]]
+        if table[name].dtype.kind in "fiu":
+            np.testing.assert_allclose(np.array(column, dtype=float), table[name], rtol=1e-6)
+        else:
+            assert column == [str(value) for value in table[name]]
     out = capsys.readouterr().out
     assert "rank correlation of -mean W with the episode return" in out
     assert (tmp_path / "w.png").stat().st_size > 0
