@@ -5,7 +5,14 @@ import pytest
 import torch as th
 
 from sb3_adr import ADR
-from sb3_adr.discriminators import DWBC_ALPHA, dwbc_coefficients, dwbc_discriminator_loss
+from sb3_adr.discriminators import (
+    DWBC_ALPHA,
+    DWBCDiscriminator,
+    dwbc_coefficients,
+    dwbc_discriminator_loss,
+    dwbc_log_pi,
+    dwbc_step,
+)
 from sb3_adr.objectives import anchored_weights, get_objective, two_part_loss, weight_statistics
 from tests.conftest import SMALL
 
@@ -208,6 +215,31 @@ def test_dwbc_discriminator_loss_is_positive_unlabeled():
     assert dwbc_discriminator_loss(expert_d, dataset_d).item() == pytest.approx(expected, rel=1e-6)
 
 
+def test_dwbc_discriminator_outputs_are_clipped_to_its_released_range():
+    discriminator = DWBCDiscriminator(obs_dim=3, act_dim=2)
+    inputs, log_pi = th.randn(4, 5), th.randn(4, 2)
+    for bias, expected in ((100.0, 0.9), (-100.0, 0.1)):
+        with th.no_grad():
+            discriminator.out.bias.fill_(bias)
+        assert th.allclose(discriminator(inputs, log_pi), th.full((4,), expected))
+
+
+def test_dwbc_step_returns_the_coefficients_of_the_outputs_before_its_step():
+    th.manual_seed(0)
+    discriminator = DWBCDiscriminator(obs_dim=3, act_dim=2)
+    optimizer = th.optim.Adam(discriminator.parameters(), lr=1e-1)
+    inputs, predicted, actions = th.randn(8, 5), th.rand(8, 2) * 2 - 1, th.rand(8, 2) * 2 - 1
+    with th.no_grad():
+        before = discriminator(inputs, dwbc_log_pi(predicted, actions))
+    coefficients, on_expert, on_dataset = dwbc_step(discriminator, optimizer, inputs, predicted, actions)
+    assert th.equal(coefficients, dwbc_coefficients(before[:4], before[4:]))
+    assert on_expert.item() == pytest.approx(before[:4].mean().item())
+    assert on_dataset.item() == pytest.approx(before[4:].mean().item())
+    with th.no_grad():
+        after = discriminator(inputs, dwbc_log_pi(predicted, actions))
+    assert not th.allclose(after, before)  # the step moved it: coefficients from after would differ
+
+
 def test_dwbc_trains_its_discriminator_with_the_policy_and_saves_it(hopper_ids, tmp_path):
     model = make(hopper_ids, objective="dwbc")
     before = [p.clone() for p in model.discriminator.parameters()]
@@ -236,6 +268,17 @@ def test_dwbc_seeds_whose_discriminator_optimizers_differ_are_not_stacked(hopper
 
 
 # ------------------------------------------------------------------------------------------------ weight table
+def test_the_weight_table_has_no_coefficients_for_upper_bound_and_none_on_d_hat_for_bc_on_demonstrations(hopper_ids):
+    """Eq. 11 scales a batch by its mean weight (no per-sample coefficient); BC on D* never samples D^."""
+    upper_bound = make(hopper_ids, objective="upper_bound")
+    upper_bound.learn(2, log_interval=1)
+    assert np.isnan(upper_bound.weight_table()["coefficient"]).all()
+    bc_demos = make(hopper_ids, objective="unweighted", policy_data="demonstrations")
+    bc_demos.learn(2, log_interval=1)
+    table, n_sub = bc_demos.weight_table(), bc_demos.training_data().n_suboptimal
+    assert (table["coefficient"][:n_sub] == 0).all() and (table["coefficient"][n_sub:] == 1).all()
+
+
 @pytest.mark.parametrize("objective", ["anchored", "unweighted", "dwbc"])
 def test_the_weight_table_has_every_transition_of_d_with_its_episode_and_weights(hopper_ids, objective):
     import minari

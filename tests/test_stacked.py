@@ -158,10 +158,15 @@ def test_a_stacked_model_predicts_and_saves_on_its_own(hopper_ids, tmp_path):
         ({"batch_size": 32}, "batch_size"),
         ({"policy_kwargs": {"net_arch": [64, 64]}}, "policy networks differ"),
         ({"learning_rate": 1e-3}, "learning-rate schedules"),
+        ({"objective": "unweighted", "policy_data": "demonstrations"}, "policy_data"),
+        ({"normalize_observations": False}, "normalize_observations"),
+        ({"policy_kwargs": {"optimizer_kwargs": {"eps": 1e-5}}}, "optimizer settings differ"),
+        ({"policy_kwargs": {"optimizer_class": th.optim.AdamW}}, "different classes"),
     ],
 )
 def test_incompatible_models_are_refused_with_the_setting_named(hopper_ids, change, message):
-    models = [make(hopper_ids, 0), make(hopper_ids, 2, **change)]
+    first = {"objective": "unweighted"} if change.get("policy_data") else {}
+    models = [make(hopper_ids, 0, **first), make(hopper_ids, 2, **change)]
     with pytest.raises(ValueError, match=message):
         learn_stacked(models, 10)
 
@@ -196,6 +201,10 @@ def test_models_at_different_update_counts_are_refused(hopper_ids):
     ahead, behind = make(hopper_ids, 0), make(hopper_ids, 2)
     ahead.learn(10)
     with pytest.raises(ValueError, match="different update counts"):
+        learn_stacked([ahead, behind], 10, reset_num_timesteps=False)
+    # counted alike, but only one optimizer has stepped (its counter set by hand): refused, nothing trained
+    behind.num_timesteps = ahead.num_timesteps
+    with pytest.raises(ValueError, match="taken steps and others not"):
         learn_stacked([ahead, behind], 10, reset_num_timesteps=False)
 
 
