@@ -8,6 +8,7 @@ from sb3_adr import ADR
 from sb3_adr.discriminators import (
     DWBC_ALPHA,
     DWBCDiscriminator,
+    ISWBCDiscriminator,
     dwbc_coefficients,
     dwbc_discriminator_loss,
     dwbc_log_pi,
@@ -177,6 +178,17 @@ def test_iswbc_discriminator_weighs_demonstrations_above_the_random_dataset(hopp
     assert loaded.discriminator_trained
     for a, b in zip(model.discriminator.parameters(), loaded.discriminator.parameters()):
         assert th.equal(a, b)
+
+
+def test_iswbc_loss_adds_a_unit_gradient_penalty_to_the_logistic_loss():
+    """A discriminator with every weight 0 has logit 0 everywhere (c = 1/2) and no input gradient: its loss is
+    the logistic loss of both halves, 2 log 2, plus the penalty (0 - 1)^2 at weight 1."""
+    discriminator = ISWBCDiscriminator(obs_dim=3, act_dim=2)
+    with th.no_grad():
+        for parameter in discriminator.parameters():
+            parameter.zero_()
+    loss = discriminator.loss(th.randn(6, 5), th.randn(10, 5), generator=None)
+    assert loss.item() == pytest.approx(2 * np.log(2) + 1.0, rel=1e-6)
 
 
 def test_set_parameters_from_a_file_brings_the_trained_discriminator(hopper_ids, tmp_path):
