@@ -43,6 +43,37 @@ def test_stacked_training_follows_separate_runs(hopper_ids, objective):
     assert max_parameter_difference(stacked[0], stacked[1]) > 1e-3
 
 
+def test_each_stacked_model_logs_its_own_losses(hopper_ids, tmp_path):
+    """Every model's logger gets its own seed's mean loss (as when it trains alone) and the stack's size."""
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    def logged(models, folder):
+        for index, model in enumerate(models):
+            model.set_logger(configure(str(tmp_path / folder / str(index)), ["csv"]))
+        return models
+
+    def losses(folder, index):
+        with open(tmp_path / folder / str(index) / "progress.csv") as file:
+            return list(csv.DictReader(file))
+
+    separate = logged([make(hopper_ids, seed, objective="anchored") for seed in SEEDS[:2]], "separate")
+    stacked = logged([make(hopper_ids, seed, objective="anchored") for seed in SEEDS[:2]], "stacked")
+    for model in separate:
+        model.learn(20, log_interval=10)
+    learn_stacked(stacked, 20, log_interval=10)
+    for model in separate + stacked:
+        model.logger.close()
+    for index in range(2):
+        alone, together = losses("separate", index), losses("stacked", index)
+        assert [float(row["train/policy_loss"]) for row in together] == pytest.approx(
+            [float(row["train/policy_loss"]) for row in alone], rel=1e-4
+        )
+        assert {row["time/stacked_models"] for row in together} == {"2"}
+    assert losses("stacked", 0)[-1]["train/policy_loss"] != losses("stacked", 1)[-1]["train/policy_loss"]
+
+
 def max_discriminator_difference(a: ADR, b: ADR) -> float:
     return max((p - q).abs().max().item() for p, q in zip(a.discriminator.parameters(), b.discriminator.parameters()))
 
