@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from sb3_adr import ADR
-from sb3_adr.selection import rollout_state_distance, select_by_state_distance, select_model, select_per_task
+from sb3_adr.selection import (
+    rollout_state_distance,
+    rollout_states,
+    select_by_state_distance,
+    select_model,
+    select_per_task,
+)
 from tests.conftest import SMALL
 
 
@@ -93,3 +99,16 @@ def test_selection_never_reads_a_reward(hopper_ids):
     assert all(np.isfinite(value) and value >= 0 for value in distances.values())
     with pytest.raises(AssertionError, match="read a reward"):
         float(_Untouchable())  # the poison works: a criterion that summed rewards would have failed above
+
+
+def test_rollout_states_are_the_deterministic_episodes_from_the_given_reset_seeds(hopper_ids):
+    dataset, demos = hopper_ids
+    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, n_demos=3, objective="unweighted",
+                policy_data="demonstrations", **SMALL)  # fmt: skip
+    model.learn(5, log_interval=5)
+    env = gym.make("Hopper-v5", max_episode_steps=20)
+    states = rollout_states(model, env, n_episodes=2, seed=7)
+    assert len(states) == 40 and np.array_equal(states, rollout_states(model, env, n_episodes=2, seed=7))
+    np.testing.assert_array_equal(states[0], env.reset(seed=7)[0])  # episode 0 starts from reset(seed)
+    np.testing.assert_array_equal(states[20], env.reset(seed=8)[0])  # episode 1 from reset(seed + 1)
+    assert not np.array_equal(states, rollout_states(model, env, n_episodes=2, seed=9))

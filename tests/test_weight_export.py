@@ -59,6 +59,19 @@ def test_the_weights_command_writes_every_transition_and_the_figure(hopper_ids, 
             assert column == [str(value) for value in table[name]]
     out = capsys.readouterr().out
     assert "rank correlation of -mean W with the episode return" in out
+    on_dataset = table["density_weight"][table["source"] == "dataset"]
+    assert f"W on dataset: mean {on_dataset.mean():.3f}, median {np.median(on_dataset):.3f}" in out
     assert (tmp_path / "w.png").stat().st_size > 0
     assert cli.main(["weights", str(tmp_path / "m.zip"), "--out", str(tmp_path / "w.png")]) == 0
     assert (tmp_path / "w_weights.png").stat().st_size > 0  # the table keeps the name it was given
+
+
+def test_the_weights_command_says_when_the_objective_has_no_density_weight(hopper_ids, tmp_path, capsys):
+    dataset, demos = hopper_ids
+    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, objective="unweighted", **SMALL)
+    model.learn(2, log_interval=1)
+    model.save(tmp_path / "bc")
+    assert cli.main(["weights", str(tmp_path / "bc.zip"), "--out", str(tmp_path / "bc.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "uses no density weight W: no histogram, no ranking" in out and "rank correlation" not in out
+    assert (tmp_path / "bc.csv").exists() and not (tmp_path / "bc.png").exists()
