@@ -132,6 +132,30 @@ def test_the_per_task_check_calls_a_kept_bc_a_tie_not_within_the_spread():
     assert beyond.per_task_check(selected, chosen)[-1].endswith("| +0.0 | 0.7 | tie (BC on D* kept) |")
 
 
+def test_the_targets_table_says_which_of_the_issues_targets_are_met_so_far():
+    tasks = {"hopper-medium-expert": tasks_with(SCORES)["hopper-medium"]}
+    text = "\n".join(beyond.beyond_section(tasks, reps=50))
+    targets = text.split("The issue's targets for anchored_selected, LfD(5), over the 1 tasks so far:")[1]
+    rows = [line for line in targets.splitlines() if line.startswith("| ")][1:5]
+    assert rows[0].startswith("| P(anchored_selected > bc_demos_selected) >= 0.6 | 1.00") and rows[0].endswith(" yes |")
+    assert rows[1].startswith("| P(anchored_selected > bc_all) >= 0.9 | 1.00") and rows[1].endswith(" yes |")
+    assert rows[2].endswith("| none below | yes |")
+    assert rows[3].endswith("| hopper-medium-expert: above | yes |")
+    for run, score in zip(tasks["hopper-medium-expert"]["anchored_t1"], (0.0, 1.0)):  # the selection, far below BC
+        run["final_score"] = score
+    text = "\n".join(beyond.beyond_section(tasks, reps=50))
+    rows = [line for line in text.split("so far:")[1].splitlines() if line.startswith("| ")][1:5]
+    assert rows[0].endswith(" **no** |") and rows[2].endswith("| hopper-medium-expert below | **no** |")
+    assert rows[3].endswith("| hopper-medium-expert: **below** | **no** |")
+    one = tasks_with(SCORES, n_demos=1)
+    text = "\n".join(beyond.beyond_section(one, reps=50))
+    rows = [line for line in text.split("LfD(1), over the 1 tasks so far:")[1].splitlines() if line.startswith("| ")]
+    assert [row.split(" | ")[0] for row in rows[1:3]] == [
+        "| P(anchored_selected > bc_demos_selected) >= 0.75",
+        "| P(anchored_selected > bc_all) >= 0.75",
+    ]
+
+
 def test_the_curve_change_is_zero_on_a_flat_curve_and_shows_a_rising_one():
     flat = {"final_window": 2, "evaluations": [[i, 5.0] for i in range(1, 11)]}
     rising = {"final_window": 2, "evaluations": [[i, float(i)] for i in range(1, 11)]}

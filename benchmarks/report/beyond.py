@@ -138,7 +138,9 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
                 p = probabilities.get((name, baseline))
                 cells.append("" if p is None else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        lines += ["", *per_task_check(setting_tasks, chosen), "", *curve_changes(setting_tasks), ""]
+        verdicts = per_task_verdicts(setting_tasks, chosen)
+        lines += ["", *per_task_check(setting_tasks, chosen), ""]
+        lines += [*target_check(setting, probabilities, verdicts, len(complete)), "", *curve_changes(setting_tasks), ""]
         lines += [*_weight_table(setting_tasks), ""]
     return lines
 
@@ -151,13 +153,15 @@ def on_every_seed(tasks: dict[str, dict[str, Records]], names: Sequence[str]) ->
     return full, [n for n in names if n not in full]
 
 
-def per_task_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict[str, str]]) -> list[str]:
-    """Per task, the selected anchored method against the selected BC on D*: the LfD(5) target asks for no task
-    below it by more than the seeds' spread (here the sample std of the BC's final scores; verdict "**below**")
-    and for every medium-expert task above it (verdict "above"). Where the selection kept BC on D* itself (``chosen``,
-    from ``with_selections``, names a BC candidate) the two are the same runs: "tie (BC on D* kept)", which is
-    neither above nor below."""
-    rows = []
+def per_task_verdicts(
+    tasks: dict[str, dict[str, Records]], chosen: dict[str, dict[str, str]]
+) -> dict[str, tuple[float, float, float, str]]:
+    """Per task, the selected anchored method against the selected BC on D*: ``(method, BC, BC's spread, verdict)``
+    (means of the final scores; the spread is the sample std of the BC's). The LfD(5) target asks for no task
+    below it by more than the seeds' spread (verdict "**below**") and for every medium-expert task above it
+    (verdict "above"). Where the selection kept BC on D* itself (``chosen``, from ``with_selections``, names a BC
+    candidate) the two are the same runs: "tie (BC on D* kept)", which is neither above nor below."""
+    verdicts = {}
     for task, algorithms in sorted(tasks.items()):
         if SELECTED_ANCHORED not in algorithms or SELECTED_BC not in algorithms:
             continue
@@ -171,12 +175,61 @@ def per_task_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict[
             verdict = "above"
         else:
             verdict = "within the spread" if difference >= -spread else "**below**"
-        cells = f"{method.mean():.1f} | {bc.mean():.1f} | {difference:+.1f} | {spread:.1f}"
-        rows.append(f"| {task} | {cells} | {verdict} |")
+        verdicts[task] = (float(method.mean()), float(bc.mean()), spread, verdict)
+    return verdicts
+
+
+def per_task_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict[str, str]]) -> list[str]:
+    """:func:`per_task_verdicts` as a Markdown table."""
+    rows = [
+        f"| {task} | {method:.1f} | {bc:.1f} | {method - bc:+.1f} | {spread:.1f} | {verdict} |"
+        for task, (method, bc, spread, verdict) in per_task_verdicts(tasks, chosen).items()
+    ]
     if not rows:
         return []
     header = f"| task | {SELECTED_ANCHORED} | {SELECTED_BC} | difference | BC's spread (std) | verdict |"
     return [header, "|---|---|---|---|---|---|", *rows]
+
+
+# The "beyond the paper" issue's targets for its method (here anchored_selected), per setting: the lowest point
+# estimate of P(improvement) over each baseline, and for LfD(5) the per-task conditions.
+TARGETS = {"LfD(5)": {SELECTED_BC: 0.6, "bc_all": 0.9}, "LfD(1)": {SELECTED_BC: 0.75, "bc_all": 0.75}}
+
+
+def target_check(
+    setting: str,
+    probabilities: dict[tuple[str, str], tuple],
+    verdicts: dict[str, tuple[float, float, float, str]],
+    n_tasks: int,
+) -> list[str]:
+    """The issue's targets for ``anchored_selected`` in ``setting``, each with what was measured and whether it is
+    met so far (on the ``n_tasks`` tasks aggregated: a verdict is final only once every task is in)."""
+    if setting not in TARGETS:
+        return []
+    rows = []
+    for baseline, threshold in TARGETS[setting].items():
+        p = probabilities.get((SELECTED_ANCHORED, baseline))
+        measured = "no aggregate" if p is None else f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
+        met = "" if p is None else ("yes" if p[0] >= threshold else "**no**")
+        rows.append(f"| P({SELECTED_ANCHORED} > {baseline}) >= {threshold} | {measured} | {met} |")
+    if setting == "LfD(5)":
+        below = [task for task, v in verdicts.items() if v[3] == "**below**"]
+        rows.append(
+            f"| no task below {SELECTED_BC} by more than its spread | "
+            f"{', '.join(below) or 'none'} below | {'**no**' if below else 'yes'} |"
+        )
+        expert = {task: v[3] for task, v in verdicts.items() if "medium-expert" in task}
+        short = [task for task, verdict in expert.items() if verdict != "above"]
+        met = "" if not expert else ("**no**" if short else "yes")
+        measured = ", ".join(f"{task}: {verdict}" for task, verdict in expert.items()) or "no medium-expert task yet"
+        rows.append(f"| above {SELECTED_BC} on every medium-expert task | {measured} | {met} |")
+    return [
+        f"The issue's targets for {SELECTED_ANCHORED}, {setting}, over the {n_tasks} tasks so far:",
+        "",
+        "| target | measured | met so far |",
+        "|---|---|---|",
+        *rows,
+    ]
 
 
 def curve_change(record: dict) -> float:
