@@ -62,7 +62,10 @@ profiles:
       = the best episode of D^ itself, as the paper; local data made by `sb3-adr datasets adroit` from the DAPG
       release) were added on 2026-12-18 and have not run yet; the IQL oracle runs on them since 2026-12-24 (its
       environment has no gymnasium-robotics: it exports its policy at every evaluation point and the project's
-      process evaluates it).
+      process evaluates it). The paper's other Adroit rows (hammer, pen and relocate, human and cloned) and its
+      Kitchen rows are not in this profile: their data come only through Minari's download (the DAPG release
+      holds door's human demonstrations only; Kitchen's are a Git LFS object that these machines cannot
+      reach); the `paper` profile lists them, for `--source minari` where a network is.
     source: local
     tasks: [gym_mujoco, door-human, door-cloned]
     algorithms: [adr_upper_bound, adr_weighted, adr_density_ratio, adr_no_ade, adr_no_dwr, adr_max_ade, bc_all, bc_demos,
