@@ -229,8 +229,8 @@ def test_display_names_come_from_same_as_in_the_config(alias, target):
 
 def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     planned = rec.planned_runs(CONFIG, "standard", "local")
-    # Gym-MuJoCo x seeds {0, 2, 4, 6} x (7 imitation algorithms + IQL oracle), door-human / -cloned without the oracle
-    assert len(planned) == 12 * 4 * 8 + 2 * 4 * 7 == 440
+    # (Gym-MuJoCo + door-human / -cloned) x seeds {0, 2, 4, 6} x (7 imitation algorithms + IQL oracle)
+    assert len(planned) == (12 + 2) * 4 * 8 == 448
     skipped = {("hopper-medium", "bc_demos", 6)} | {("ant-medium", a, s) for _, a, s in planned[:8] for s in (2, 4)}
     data = rec.planned_data(CONFIG, "standard", "local")
     ids = {task: {"dataset": d, "demonstrations": demos, "n_demos": n} for task, (d, demos, n) in data.items()}
@@ -238,7 +238,7 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     lines = markdown._progress(CONFIG, "standard", "local", _tasks(records))
     assert (
         lines[0]
-        == f"**Progress**: {440 - 17} of the 440 runs this profile plans on `local` are finished. Still to run:"
+        == f"**Progress**: {448 - 17} of the 448 runs this profile plans on `local` are finished. Still to run:"
     )
     assert "- hopper-medium: seed 6 (bc_demos)" in lines
     assert "- ant-medium: seeds 2, 4 (every algorithm)" in lines
@@ -246,7 +246,7 @@ def test_progress_counts_the_profiles_planned_runs_and_lists_what_is_missing():
     # A run on datasets its task no longer names (remade since) is still to do.
     records[0] = {**records[0], "dataset": records[0]["dataset"].replace("-v0", "-v9")}
     lines = markdown._progress(CONFIG, "standard", "local", _tasks(records))
-    assert lines[0].startswith(f"**Progress**: {440 - 18} of the 440") and "(1 runs in the tables" in lines[0]
+    assert lines[0].startswith(f"**Progress**: {448 - 18} of the 448") and "(1 runs in the tables" in lines[0]
 
 
 def test_commits_are_listed_once_each_with_their_run_counts():
