@@ -214,15 +214,14 @@ class ExportedPolicy:
 
         import torch
 
+        self._torch = torch  # predict runs once per env step: no import there
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*torch.jit.load.*deprecated", category=DeprecationWarning)
             self.module = torch.jit.load(str(path), map_location="cpu")
 
     def predict(self, observation, deterministic: bool = True):
-        import torch
-
-        with torch.no_grad():
-            action = self.module(torch.as_tensor(np.asarray(observation, dtype=np.float32)[None]))
+        with self._torch.no_grad():
+            action = self.module(self._torch.as_tensor(np.asarray(observation, dtype=np.float32)[None]))
         return action.numpy()[0], None
 
 

@@ -41,11 +41,17 @@ def test_episodes_are_ranked_by_mean_weight_most_expert_like_first():
     assert ranking["episode_return"].tolist() == [50.0, 5.0] and ranking["rank_correlation"] == pytest.approx(1.0)
 
 
-def test_the_weights_command_writes_every_transition_and_the_figure(hopper_ids, tmp_path, capsys):
+def _saved_model(hopper_ids, path, objective: str, updates: int) -> ADR:
+    """A model of ``objective`` trained for ``updates`` updates and saved to ``path`` (``.zip`` added)."""
     dataset, demos = hopper_ids
-    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, objective="anchored", **SMALL)
-    model.learn(5, log_interval=5)
-    model.save(tmp_path / "m")
+    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, objective=objective, **SMALL)
+    model.learn(updates, log_interval=updates)
+    model.save(path)
+    return model
+
+
+def test_the_weights_command_writes_every_transition_and_the_figure(hopper_ids, tmp_path, capsys):
+    model = _saved_model(hopper_ids, tmp_path / "m", "anchored", 5)
     assert cli.main(["weights", str(tmp_path / "m.zip"), "--out", str(tmp_path / "w.csv")]) == 0
     with open(tmp_path / "w.csv") as file:
         rows = list(csv.reader(file))
@@ -67,10 +73,7 @@ def test_the_weights_command_writes_every_transition_and_the_figure(hopper_ids, 
 
 
 def test_the_weights_command_says_when_the_objective_has_no_density_weight(hopper_ids, tmp_path, capsys):
-    dataset, demos = hopper_ids
-    model = ADR("MlpPolicy", "Hopper-v5", dataset=dataset, demonstrations=demos, objective="unweighted", **SMALL)
-    model.learn(2, log_interval=1)
-    model.save(tmp_path / "bc")
+    _saved_model(hopper_ids, tmp_path / "bc", "unweighted", 2)
     assert cli.main(["weights", str(tmp_path / "bc.zip"), "--out", str(tmp_path / "bc.csv")]) == 0
     out = capsys.readouterr().out
     assert "uses no density weight W: no histogram, no ranking" in out and "rank correlation" not in out
