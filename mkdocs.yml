@@ -39,6 +39,7 @@ nav:
   - "Beyond the paper: the benchmark so far": beyond-the-paper.md
   - Results (beyond the paper, in progress): beyond/results.md
   - Results (budget question, in progress): budget/results.md
+  - Results (OOD comparison, in progress): ood/results.md
   - "W against the return it never saw": weight-ranking.md
   - Performance: performance.md
   - Reliability: reliability.md
