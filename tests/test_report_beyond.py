@@ -98,7 +98,18 @@ def test_the_section_reports_each_setting_against_both_baselines():
     row = next(line for line in text.splitlines() if line.startswith("| anchored_selected |"))
     # anchored_t1 (the selection) beats bc_demos_own on both seeds: probability of improvement 1
     assert row.split("|")[3].strip().startswith("1.00")
-    assert "| hopper-medium | 2 | -1 | 0.8 |" in text
+    assert "| hopper-medium | anchored_t1 | 2 | -1 | 0.8 |" in text  # the weight table names the chosen setting
+
+
+def test_the_weight_table_prints_no_w_where_the_selection_kept_bc_on_demonstrations():
+    tasks = tasks_with(SCORES)
+    for run in tasks["hopper-medium"]["bc_demos_own"]:
+        run["weight_statistics"] = {"demonstrations_share": 1.0}  # what a BC-on-D* run records: no W
+    for name in beyond.ANCHORED_CANDIDATES:
+        for run in tasks["hopper-medium"][name]:
+            run["state_distance"] = [[1, 0.9], [2, 0.9]]  # every anchored setting farther than BC on D*
+    text = "\n".join(beyond.beyond_section(tasks, reps=50))
+    assert "| hopper-medium | bc_demos_own | - | - | 1 |" in text and "nan" not in text
 
 
 @pytest.mark.parametrize("missing", ["bc_demos_own", "anchored_t2"])

@@ -141,7 +141,7 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
         verdicts = per_task_verdicts(setting_tasks, chosen)
         lines += ["", *per_task_check(setting_tasks, chosen), ""]
         lines += [*target_check(setting, probabilities, verdicts, len(complete)), "", *curve_changes(setting_tasks), ""]
-        lines += [*_weight_table(setting_tasks), ""]
+        lines += [*_weight_table(setting_tasks, chosen), ""]
     return lines
 
 
@@ -259,15 +259,17 @@ def curve_changes(tasks: dict[str, dict[str, Records]]) -> list[str]:
     return [header, "|---|---|---|---|", *rows]
 
 
-def _weight_table(tasks: dict[str, dict[str, Records]]) -> list[str]:
-    """Mean W on D^ and on D*, D*'s share of the loss's weight, of the selected anchored setting, per task."""
+def _weight_table(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict]) -> list[str]:
+    """Mean W on D^ and on D*, D*'s share of the loss's weight, of the selected anchored setting, per task; "-"
+    where it has no W (the selection kept BC on D*, which gives D* all the weight)."""
     rows = []
     for task, algorithms in sorted(tasks.items()):
         runs = [r for r in algorithms.get(SELECTED_ANCHORED, []) if r.get("weight_statistics")]
         if runs:
             means = [np.mean([r["weight_statistics"].get(key, np.nan) for r in runs]) for key in WEIGHT_KEYS]
-            rows.append(f"| {task} | " + " | ".join(f"{value:.3g}" for value in means) + " |")
+            values = " | ".join(f"{value:.3g}" if np.isfinite(value) else "-" for value in means)
+            rows.append(f"| {task} | {chosen[task][SELECTED_ANCHORED]} | {values} |")
     if not rows:
         return []
-    header = "| task (anchored_selected) | mean W on D^ | mean W on D* | D*'s share of the weight |"
-    return [header, "|---|---|---|---|", *rows]
+    header = "| task | anchored_selected is | mean W on D^ | mean W on D* | D*'s share of the weight |"
+    return [header, "|---|---|---|---|---|", *rows]
