@@ -1350,3 +1350,29 @@ def test_warm_start_curves_records_every_variant_once_and_resumes(bench, tmp_pat
     assert warm_start_curves.main(argv) == 0 and len(out.read_text().splitlines()) == 3
     figure = tmp_path / "curves.png"
     assert warm_start_curves.main(["--plot", str(out), "--figure", str(figure)]) == 0 and figure.stat().st_size > 0
+
+
+def test_warm_start_curves_starts_anchored_selected_from_the_beyond_pick(bench, tmp_path, monkeypatch):
+    """``--imitation anchored_selected``: each task's pick of the beyond selection, recorded under ``imitation``;
+    not made twice where the pick is a BC already asked for; a task the records cannot select on is an error."""
+    picks = {"hopper-medium": "bc_demos_own"}
+    monkeypatch.setattr(warm_start_curves, "chosen_candidates", lambda records, config, source, n_demos: picks)
+    out = tmp_path / "runs.jsonl"
+    argv = ["--tasks", "hopper-medium", "--source", "tiny", "--suite-file", bench["suite"], "--seeds", "0",
+            "--imitation", "bc_demos", "anchored_selected", "--imitation-updates", "20", "--critic-steps", "5",
+            "--steps", "50", "--eval-every", "50", "--eval-episodes", "1", "--out", str(out)]  # fmt: skip
+    assert warm_start_curves.main(argv) == 0
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [(r["variant"], r["imitation"]) for r in records] == [
+        ("scratch", None), ("bc_demos", "bc_demos"), ("bc_demos+critic", "bc_demos"),
+        ("anchored_selected", "bc_demos_own"), ("anchored_selected+critic", "bc_demos_own"),
+    ]  # fmt: skip
+    picks["hopper-medium"] = "bc_demos"  # the selection kept the BC that is run anyway
+    other = tmp_path / "kept.jsonl"
+    assert warm_start_curves.main([*argv[:-1], str(other)]) == 0
+    assert [json.loads(line)["variant"] for line in other.read_text().splitlines()] == [
+        "scratch", "bc_demos", "bc_demos+critic"
+    ]  # fmt: skip
+    picks.clear()
+    with pytest.raises(SystemExit, match="selection-records"):
+        warm_start_curves.main(argv)

@@ -185,3 +185,34 @@ def test_a_method_still_on_fewer_seeds_is_left_out_of_the_aggregates_not_the_see
     assert "Not in the aggregates yet (on fewer seeds than the others): dwbc." in text
     assert not any(line.startswith("| dwbc |") for line in text.splitlines())
     assert beyond.on_every_seed(tasks, ["bc_all", "dwbc"]) == (["bc_all"], ["dwbc"])
+
+
+def _beyond_records(config, distances: dict[str, list[float]], n_demos: int, budget: dict) -> list[dict]:
+    """``record``s as run_all.py writes them for the local hopper-medium task of the ``beyond`` profile."""
+    from report.records import planned_data
+
+    suffix = "" if n_demos == 5 else f"__d{n_demos}"
+    dataset, demonstrations, _ = planned_data(config, "beyond", "local")["hopper-medium" + suffix]
+    return [
+        {**record(name, seed, 1.0, distance, n_demos), "profile": "beyond", "source": "local", "task": "hopper-medium",
+         "budget": budget, "key": f"beyond__local__hopper-medium__{name}__s{seed}{suffix}", "dataset": dataset,
+         "demonstrations": demonstrations}
+        for name, ds in distances.items() for seed, distance in zip((0, 2), ds)
+    ]  # fmt: skip
+
+
+def test_the_chosen_candidates_are_the_current_budgets_picks_per_setting():
+    """What warm_start_curves.py trains as ``anchored_selected``: the pick of each setting's runs on the beyond
+    profile's budget; runs of another budget and a task without every candidate give none."""
+    from _bench_config import load_config
+
+    config = load_config()
+    budget = config.profiles["beyond"].budget()
+    closer_t2 = {**DISTANCES, "anchored_t2": [0.1, 0.1]}
+    records = _beyond_records(config, DISTANCES, 5, budget) + _beyond_records(config, closer_t2, 1, budget)
+    assert beyond.chosen_candidates(records, config, "local", 5) == {"hopper-medium": "anchored_t1"}
+    assert beyond.chosen_candidates(records, config, "local", 1) == {"hopper-medium__d1": "anchored_t2"}
+    incomplete = [r for r in records if r["algorithm"] != "anchored_t8"]
+    assert beyond.chosen_candidates(incomplete, config, "local", 5) == {}
+    stale = _beyond_records(config, DISTANCES, 5, {**budget, "updates": 7})  # made at another budget
+    assert beyond.chosen_candidates(stale, config, "local", 5) == {}

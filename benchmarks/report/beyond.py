@@ -17,10 +17,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from _bench_config import Config
 
 from sb3_adr.selection import select_per_task
 
-from .records import Records
+from .records import Records, current_budget_id, group_records, label_tasks, split_by_data, split_superseded
 from .stats import aggregates, interval_estimates, score_matrices, shared_seeds
 from .tables import mean_std
 
@@ -71,6 +72,21 @@ def with_selections(tasks: dict[str, dict[str, Records]]) -> tuple[dict[str, dic
         tasks[task][SELECTED_ANCHORED] = tasks[task][name]
         chosen[task][SELECTED_ANCHORED] = chosen[task][SELECTED_BC] if name == SELECTED_BC else name
     return tasks, chosen
+
+
+def chosen_candidates(records: Records, config: Config, source: str, n_demos: int) -> dict[str, str]:
+    """``{task: the candidate anchored_selected stands for}`` over the ``beyond`` runs in ``records`` of the
+    profile's current budget and data with ``n_demos`` demonstrations: what a user who chose by the reward-free
+    criterion would train (``benchmarks/tools/warm_start_curves.py`` starts online RL from it). A task without
+    every candidate yet has no entry."""
+    records = split_by_data(label_tasks(records), config)[0]
+    group = group_records(records).get(("beyond", source, current_budget_id(config, "beyond")), {})
+    tasks = settings(split_superseded(config, "beyond", source, group)[0]).get(f"LfD({n_demos})", {})
+    return {
+        task: picks[SELECTED_ANCHORED]
+        for task, picks in with_selections(tasks)[1].items()
+        if SELECTED_ANCHORED in picks
+    }
 
 
 def settings(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, dict[str, Records]]]:
