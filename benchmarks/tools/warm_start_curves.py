@@ -95,11 +95,11 @@ def imitation_of(record: dict) -> str | None:
     return record.get("imitation", None if record["variant"] == "scratch" else record["variant"].partition("+")[0])
 
 
-def variants_of(task, args, config) -> list[tuple[str, str | None]]:
+def variants_of(task, args, config, selection_records: list[dict]) -> list[tuple[str, str | None]]:
     """``[(variant, imitation algorithm or None)]`` of one task, ``anchored_selected`` resolved."""
     picks = {}
     if SELECTED_ANCHORED in args.imitation:
-        picks = chosen_candidates(read_records(args.selection_records), config, args.source, task.n_demos)
+        picks = chosen_candidates(selection_records, config, args.source, task.n_demos)
         if task.name not in picks:
             raise SystemExit(
                 f"warm_start_curves.py: --imitation {SELECTED_ANCHORED}: {args.selection_records} has no complete "
@@ -125,7 +125,7 @@ def plot(path: Path, figure: Path) -> None:
     import matplotlib.pyplot as plt
     from rliable import library
 
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records = read_records(path)
     tasks = sorted({r["task"] for r in records})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.5), squeeze=False)
     for ax, task in zip(axes[0], tasks):
@@ -178,15 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     args.imitation_updates = args.imitation_updates or beyond["updates"]
     args.density_steps = args.density_steps or beyond["density_steps"]
     settings = (args.steps, args.imitation_updates, args.critic_steps)  # a run made with other settings is redone
-    done = set()
-    if args.out.exists():
-        records = map(json.loads, args.out.read_text().splitlines())
-        done = {(r["task"], r["variant"], imitation_of(r), r["seed"]) for r in records
-                if (r["steps"], r["imitation_updates"], r["critic_steps"]) == settings}  # fmt: skip
+    done = {(r["task"], r["variant"], imitation_of(r), r["seed"]) for r in read_records(args.out)
+            if (r["steps"], r["imitation_updates"], r["critic_steps"]) == settings}  # fmt: skip
+    selection_records = read_records(args.selection_records) if SELECTED_ANCHORED in args.imitation else []
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for name in args.tasks:
         task = config.tasks[(name, args.source)]
-        variants = variants_of(task, args, config)
+        variants = variants_of(task, args, config, selection_records)
         for seed in args.seeds:
             for variant, imitation in variants:
                 if (name, variant, imitation, seed) in done:
