@@ -42,7 +42,7 @@ bc_demos:
   policy_data: demonstrations
 
 # Beyond the paper (docs/algorithm.md, "Beyond the paper"): BC on D* with D*'s own normalisation statistics, the
-# anchored objective at three temperatures (the candidates of the reward-free selection, with BC on D*), and the
+# anchored objective at five temperatures and, below, at two with D*'s own statistics (the candidates of the reward-free selection, with BC on D*), and the
 # two same-family baselines. `model_kwargs` are extra ADR constructor arguments (in the settings hash only when
 # present, so the hashes of the algorithms above do not change).
 bc_demos_own:
@@ -84,7 +84,7 @@ anchored_t8:
 # bc_demos (D's statistics), not to the stronger BC on D* the report compares it with when that is bc_demos_own.
 # Added on 2026-12-23 after hopper-medium-replay's LfD(1) runs, where the two BCs differ most (50.5 and 77.2):
 # the same objective with D*'s own statistics, at the two temperatures whose weights were near zero on D^ there
-# (D*'s share of the loss 0.94-0.98 in both settings; 0.67-0.91 at tau <= 2), so that the anchor can be either BC. The selection
+# (D*'s share of the loss 0.93-0.98 in both settings; 0.67-0.92 at tau <= 2), so that the anchor can be either BC. The selection
 # stays reward-free, over every candidate.
 anchored_own_t4:
   label: anchored (tau 4, D*'s own statistics)
