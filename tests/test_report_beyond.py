@@ -216,3 +216,24 @@ def test_the_chosen_candidates_are_the_current_budgets_picks_per_setting():
     assert beyond.chosen_candidates(incomplete, config, "local", 5) == {}
     stale = _beyond_records(config, DISTANCES, 5, {**budget, "updates": 7})  # made at another budget
     assert beyond.chosen_candidates(stale, config, "local", 5) == {}
+
+
+def test_the_criterion_check_measures_how_the_distance_orders_scores_across_and_along_runs():
+    closer_scores_higher = {"evaluations": [[1, 10.0], [2, 30.0], [3, 20.0]],
+                            "state_distance": [[1, 0.9], [2, 0.1], [3, 0.5]]}  # fmt: skip
+    assert beyond.within_run_agreement(closer_scores_higher) == pytest.approx(1.0)
+    farther_scores_higher = dict(closer_scores_higher, evaluations=[[1, 30.0], [2, 10.0], [3, 20.0]])
+    assert beyond.within_run_agreement(farther_scores_higher) == pytest.approx(-1.0)
+    assert np.isnan(beyond.within_run_agreement({"evaluations": [[1, 1.0]], "state_distance": []}))
+
+    # final scores that fall as the final distance grows, in CRITERION_RUNS; a method outside it is ignored
+    scores = {name: [-10 * d for d in ds] for name, ds in DISTANCES.items()}
+    tasks = tasks_with(scores)
+    for runs in tasks["hopper-medium"].values():
+        for run in runs:  # the first evaluation is the farthest (99.0) and the lowest
+            run["evaluations"] = [[1, -1e6], [2, run["final_score"]], [3, run["final_score"]]]
+    tasks["hopper-medium"]["dwbc"] = [record("dwbc", 0, -1000.0, 0.0)]  # would break the order if counted
+    (row,) = beyond.criterion_check(tasks)[2:]
+    cells = [cell.strip() for cell in row.strip("|").split("|")]
+    assert cells[:3] == ["hopper-medium", "1.00", str(2 * len(beyond.CRITERION_RUNS))]
+    assert cells[4] == str(2 * (len(beyond.BC_CANDIDATES) + len(beyond.ANCHORED_CANDIDATES)))

@@ -20,6 +20,7 @@ import numpy as np
 from _bench_config import Config
 
 from sb3_adr.selection import select_per_task
+from sb3_adr.weight_export import spearman
 
 from .records import Records, current_budget_id, group_records, label_tasks, split_by_data, split_superseded
 from .stats import aggregates, interval_estimates, score_matrices, shared_seeds
@@ -39,6 +40,9 @@ SELECTED_BC, SELECTED_ANCHORED = "bc_demos_selected", "anchored_selected"
 WEIGHT_KEYS = ("weight_mean_on_dataset", "weight_mean_on_demonstrations", "demonstrations_share")
 BASELINES = (SELECTED_BC, "bc_all")
 TRAINED_ON_D = ("bc_all", "adr_density_ratio", *ANCHORED_CANDIDATES, "iswbc", "dwbc")
+# The runs the criterion check orders across: BC on D, both BCs on D* and the anchored objective at the five
+# temperatures with D's statistics (every task has had them from the start; the two with D*'s own joined later).
+CRITERION_RUNS = ("bc_all", *BC_CANDIDATES, *ANCHORED_CANDIDATES[:5])
 
 
 def final_distance(record: dict) -> float:
@@ -157,7 +161,7 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
         verdicts = per_task_verdicts(setting_tasks, chosen)
         lines += ["", *per_task_check(setting_tasks, chosen), ""]
         lines += [*target_check(setting, probabilities, verdicts, len(complete)), "", *curve_changes(setting_tasks), ""]
-        lines += [*_weight_table(setting_tasks, chosen), ""]
+        lines += [*_weight_table(setting_tasks, chosen), "", *criterion_check(setting_tasks), ""]
     return lines
 
 
@@ -273,6 +277,35 @@ def curve_changes(tasks: dict[str, dict[str, Records]]) -> list[str]:
         return []
     header = "| method (trained on D) | mean change over the second half of the budget | largest | runs |"
     return [header, "|---|---|---|---|", *rows]
+
+
+def within_run_agreement(record: dict) -> float:
+    """Spearman's correlation between minus the state distance and the score over one run's evaluations (NaN
+    without distances): does the criterion also track the score along a run? Both come from the same
+    evaluation episodes, so an episode that falls early counts in both."""
+    distances = dict(record.get("state_distance", []))
+    pairs = [(-distances[update], score) for update, score in record.get("evaluations", []) if update in distances]
+    return spearman(*zip(*pairs)) if len(pairs) > 1 else float("nan")
+
+
+def criterion_check(tasks: dict[str, dict[str, Records]]) -> list[str]:
+    """Per task, how well the selection's criterion orders policies by the return it never reads: Spearman's
+    correlation between minus the final state distance and the final score over the runs of CRITERION_RUNS, and
+    the median of :func:`within_run_agreement` over the runs of every candidate of the selections."""
+    rows = []
+    for task, algorithms in sorted(tasks.items()):
+        across = [r for name in CRITERION_RUNS for r in algorithms.get(name, []) if r.get("state_distance")]
+        along = [within_run_agreement(r) for name in (*BC_CANDIDATES, *ANCHORED_CANDIDATES)
+                 for r in algorithms.get(name, [])]  # fmt: skip
+        along = [value for value in along if np.isfinite(value)]
+        if len(across) > 1 and along:
+            rho = spearman([-final_distance(r) for r in across], [r["final_score"] for r in across])
+            rows.append(f"| {task} | {rho:.2f} | {len(across)} | {np.median(along):.2f} | {len(along)} |")
+    if not rows:
+        return []
+    header = ("| task | Spearman(-final distance, final score) across runs | runs | median Spearman(-distance, "
+              "score) along a run's evaluations | runs |")  # fmt: skip
+    return [header, "|---|---|---|---|---|", *rows]
 
 
 def _weight_table(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict]) -> list[str]:
