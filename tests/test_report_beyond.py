@@ -236,4 +236,4 @@ def test_the_criterion_check_measures_how_the_distance_orders_scores_across_and_
     (row,) = beyond.criterion_check(tasks)[2:]
     cells = [cell.strip() for cell in row.strip("|").split("|")]
     assert cells[:3] == ["hopper-medium", "1.00", str(2 * len(beyond.CRITERION_RUNS))]
-    assert cells[4] == str(2 * (len(beyond.BC_CANDIDATES) + len(beyond.ANCHORED_CANDIDATES)))
+    assert cells[3:] == ["1.00", str(2 * (len(beyond.BC_CANDIDATES) + len(beyond.ANCHORED_CANDIDATES)))]
