@@ -27,12 +27,9 @@ from .stats import aggregates, interval_estimates, score_matrices, shared_seeds
 from .tables import mean_std
 
 BC_CANDIDATES = ("bc_demos", "bc_demos_own")  # simplest first
+ANCHORED_WITH_D_STATISTICS = ("anchored_t05", "anchored_t1", "anchored_t2", "anchored_t4", "anchored_t8")
 ANCHORED_CANDIDATES = (
-    "anchored_t05",
-    "anchored_t1",
-    "anchored_t2",
-    "anchored_t4",
-    "anchored_t8",
+    *ANCHORED_WITH_D_STATISTICS,
     "anchored_own_t4",  # D*'s own observation statistics: anchored on bc_demos_own rather than bc_demos
     "anchored_own_t8",
 )
@@ -42,7 +39,7 @@ BASELINES = (SELECTED_BC, "bc_all")
 TRAINED_ON_D = ("bc_all", "adr_density_ratio", *ANCHORED_CANDIDATES, "iswbc", "dwbc")
 # The runs the criterion check orders across: BC on D, both BCs on D* and the anchored objective at the five
 # temperatures with D's statistics (every task has had them from the start; the two with D*'s own joined later).
-CRITERION_RUNS = ("bc_all", *BC_CANDIDATES, *ANCHORED_CANDIDATES[:5])
+CRITERION_RUNS = ("bc_all", *BC_CANDIDATES, *ANCHORED_WITH_D_STATISTICS)
 
 
 def final_distance(record: dict) -> float:
