@@ -148,12 +148,18 @@ class Profile:
     n_demos: tuple[int, ...] | None = None  # None: each task list's own; the run's n_demos is in its task
     # the robustness study's w of a + w N(0, 1) on D*'s actions, one run per value (the run's is in its task)
     demonstrations_action_noise: tuple[float, ...] = (0.0,)
+    # Checkpoint selection by the reward-free criterion: at every evaluation of an imitation run (the oracles have
+    # none) this many more episodes, on reset seeds of their own, whose state distance to D* alone is kept; the
+    # policy nearest D* is scored once more at the end (the record's `checkpoint_selection`). It changes nothing
+    # trained nor the final score, so it is not in the budget: runs with and without it share their settings hash.
+    selection_episodes: int = 0
 
     def budget(self) -> dict[str, Any]:
         """The numbers that define a run's training and evaluation (hashed into the run's settings)."""
         data = asdict(self)
         grids = ("n_demos", "demonstrations_action_noise")  # per-task data, not budget: in the task's hash
-        for key in ("name", "description", "source", "tasks", "algorithms", "seeds", "log_interval", *grids):
+        extras = ("selection_episodes",)  # measured beside the protocol, never changing it
+        for key in ("name", "description", "source", "tasks", "algorithms", "seeds", "log_interval", *grids, *extras):
             data.pop(key)
         return data
 
@@ -275,6 +281,7 @@ def _read_profiles(path: Path) -> dict[str, Profile]:
                 density_kwargs=dict(merged.get("density_kwargs") or {}),
                 n_demos=_n_demos(merged.get("n_demos")),
                 demonstrations_action_noise=_noise_grid(merged.get("demonstrations_action_noise", 0.0)),
+                selection_episodes=int(merged.get("selection_episodes", 0)),
             )
         except KeyError as error:
             raise ConfigError(f"{path}: profile {name!r} lacks {error.args[0]!r}.") from error

@@ -136,6 +136,13 @@ def episode_seeds(seed: int, evaluation: int, n_episodes: int) -> list[int]:
     return [int(s) for s in state]
 
 
+def selection_seeds(seed: int, evaluation: int, n_episodes: int) -> list[int]:
+    """The reset seeds of an evaluation's checkpoint-selection episodes: apart from :func:`episode_seeds`', so
+    that the policy a selection keeps is scored on episodes the selection did not see."""
+    state = np.random.SeedSequence([seed, evaluation, 1]).generate_state(n_episodes)
+    return [int(s) for s in state]
+
+
 def evaluate(
     model, env, task: Task, reference: tuple[float, float], seeds: list[int], states: list | None = None
 ) -> dict[str, float]:

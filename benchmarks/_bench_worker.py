@@ -24,6 +24,7 @@ from _bench_data import (
     new_model,
     noise_kwargs,
     resolve,
+    selection_seeds,
     state_distance,
     task_reference,
 )
@@ -35,6 +36,7 @@ from _bench_plan import RunGroup, RunJob
 LOADED_CODE = code_version()  # (commit, uncommitted code files) of the code this process runs: see code_version
 ACTION_SAMPLE_SIZE = 1000  # expert states kept per run for report.py's Figure-2 analogue
 TAIL_STATES = 20  # the last states of D*'s best episode, for the paper's OOD heatmap
+SELECTED_POLICY = "selected_policy"  # the state's entry (in tensors.pt, not state.json) of the policy kept so far
 
 
 def execute_runs(unit: RunJob | RunGroup) -> list[dict[str, Any]]:
@@ -59,8 +61,10 @@ def _save_checkpoint(job: RunJob, model, state: dict[str, Any]) -> None:
         tensors: dict[str, Any] = {"rng": torch.get_rng_state()}
         if model.density_weights is not None:
             tensors["density_weights"] = model.density_weights.cpu()
+        if SELECTED_POLICY in state:
+            tensors[SELECTED_POLICY] = state[SELECTED_POLICY]
         torch.save(tensors, folder / "tensors.pt")
-        (folder / "state.json").write_text(json.dumps(state))
+        (folder / "state.json").write_text(json.dumps({k: v for k, v in state.items() if k != SELECTED_POLICY}))
 
     write_checkpoint(_checkpoint_dir(job), model.num_timesteps, write)
 
@@ -88,6 +92,8 @@ def _load_checkpoint(job: RunJob, env, log: RunLog):
     tensors = torch.load(folder / "tensors.pt", weights_only=True)
     if "density_weights" in tensors:
         model.density_weights = tensors["density_weights"]
+    if SELECTED_POLICY in tensors:
+        state[SELECTED_POLICY] = tensors[SELECTED_POLICY]
     torch.set_rng_state(tensors["rng"])
     log.info("resumed from %s (%d updates, %d evaluations)", folder, model.num_timesteps, len(state["evaluations"]))
     return model, state
@@ -213,12 +219,43 @@ def _evaluate_and_checkpoint(
     states: list = []
     result = evaluate(model, env, job.task, reference, seeds, states)
     result.update(state_distance(states, demo_states))
-    eval_wall_s = time.time() - eval_start
     state["evaluations"].append({"update": model.num_timesteps, **result})
+    if job.profile.selection_episodes:
+        _select_checkpoint(job, model, state, env, reference, demo_states)
+    eval_wall_s = time.time() - eval_start
     state["wall_s"] += train_wall_s + eval_wall_s
     state["eval_wall_s"] += eval_wall_s
     log.info("update %d: score %.2f +- %.2f", model.num_timesteps, result["score"], result["score_std"])
     _save_checkpoint(job, model, state)
+
+
+def _select_checkpoint(job: RunJob, model, state, env, reference, demo_states: np.ndarray) -> None:
+    """Checkpoint selection (``Profile.selection_episodes``), after each evaluation: the selection episodes' state
+    distance to D* (no return is read), the policy kept where it is the smallest so far (ties keep the earlier);
+    after the last evaluation the kept policy is scored on episodes no evaluation or selection used. A run begun
+    without it (a checkpoint of a profile that had none) gets none: a selection over part of a run is another one."""
+    profile, evaluation = job.profile, state["evaluations"][-1]
+    if any("selection_distance" not in earlier for earlier in state["evaluations"][:-1]):
+        return
+    states: list = []
+    seeds = selection_seeds(job.seed, len(state["evaluations"]) - 1, profile.selection_episodes)
+    evaluate(model, env, job.task, reference, seeds, states)  # its return is dropped: only the states count
+    distance = state_distance(states, demo_states).get("state_distance")
+    if distance is None:
+        return  # states the distance cannot read (Kitchen's dict observations): no selection
+    evaluation["selection_distance"] = distance
+    kept = state.get("checkpoint_selection")
+    if kept is None or distance < kept["selection_distance"]:
+        state[SELECTED_POLICY] = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+        state["checkpoint_selection"] = {"update": evaluation["update"], "selection_distance": distance,
+                                         "selection_episodes": profile.selection_episodes}  # fmt: skip
+    if len(state["evaluations"]) == profile.updates // profile.eval_every:
+        current = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+        model.policy.load_state_dict(state[SELECTED_POLICY])
+        fresh = episode_seeds(job.seed, len(state["evaluations"]), profile.eval_episodes)  # the index after the last
+        scored = evaluate(model, env, job.task, reference, fresh)
+        model.policy.load_state_dict(current)
+        state["checkpoint_selection"].update(scored)
 
 
 # ------------------------------------------------------------------------------------------------ seeds stacked
@@ -373,6 +410,10 @@ def _record(
     }
     if any("state_distance" in e for e in evaluations):
         record["state_distance"] = [[e["update"], e["state_distance"]] for e in evaluations if "state_distance" in e]
+    if "checkpoint_selection" in state:
+        record["selection_distance"] = [[e["update"], e["selection_distance"]] for e in evaluations
+                                        if "selection_distance" in e]  # fmt: skip
+        record["checkpoint_selection"] = state["checkpoint_selection"]
     if task.success_rate:
         rates = [e["success_rate"] for e in evaluations]
         record["success_rates"] = [[e["update"], e["success_rate"]] for e in evaluations]

@@ -1376,3 +1376,41 @@ def test_warm_start_curves_starts_anchored_selected_from_the_beyond_pick(bench, 
     picks.clear()
     with pytest.raises(SystemExit, match="selection-records"):
         warm_start_curves.main(argv)
+
+
+def _selection_plan(bench, out: Path, selection_episodes: int) -> _bench_plan.Plan:
+    """The smoke plan of BC on D* (seed 0) with checkpoint selection at ``selection_episodes`` episodes."""
+    import dataclasses
+
+    config = _bench_config.load_config(extra_suites=[bench["suite"]])
+    tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
+    profile = dataclasses.replace(config.profiles["smoke"], selection_episodes=selection_episodes)
+    return _bench_plan.make_plan(tasks, _bench_config.resolve_algorithms(config, ["bc_demos"]), [0], profile, out)
+
+
+def test_checkpoint_selection_keeps_the_policy_nearest_d_star_and_changes_nothing_else(bench, first_run, tmp_path):
+    (run,) = _selection_plan(bench, tmp_path / "straight", 2).runs
+    (plain,) = _selection_plan(bench, tmp_path / "plain", 0).runs
+    assert run.settings_hash == plain.settings_hash and run.profile.budget() == plain.profile.budget()
+    record = _bench_worker.train_run(run)
+    uninterrupted = next(r for r in _records(first_run) if r["algorithm"] == "bc_demos")
+    assert record["evaluations"] == uninterrupted["evaluations"]  # the protocol's numbers are untouched
+    assert record["final_score"] == uninterrupted["final_score"]
+    distances = dict(record["selection_distance"])
+    assert list(distances) == [update for update, _ in record["evaluations"]]
+    assert distances != dict(record["state_distance"])  # episodes of their own, not the evaluation's
+    chosen = record["checkpoint_selection"]
+    assert chosen["update"] == min(distances, key=distances.get)
+    assert chosen["selection_distance"] == min(distances.values())
+    assert chosen["selection_episodes"] == 2 and np.isfinite(chosen["score"])
+
+    # killed after two evaluations and resumed: the same selection and the same score of the kept policy
+    (stopped,) = _selection_plan(bench, tmp_path / "stopped", 2).runs
+    assert _bench_worker.train_run(stopped, max_evaluations=2) is None
+    assert _bench_worker.train_run(stopped)["checkpoint_selection"] == chosen
+
+    # a run begun without selection and resumed with it gets none (a selection over part of a run is another one)
+    (begun,) = _selection_plan(bench, tmp_path / "begun", 0).runs
+    assert _bench_worker.train_run(begun, max_evaluations=2) is None
+    (resumed,) = _selection_plan(bench, tmp_path / "begun", 2).runs
+    assert "checkpoint_selection" not in _bench_worker.train_run(resumed)

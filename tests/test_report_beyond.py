@@ -237,3 +237,24 @@ def test_the_criterion_check_measures_how_the_distance_orders_scores_across_and_
     cells = [cell.strip() for cell in row.strip("|").split("|")]
     assert cells[:3] == ["hopper-medium", "1.00", str(2 * len(beyond.CRITERION_RUNS))]
     assert cells[3:] == ["1.00", str(2 * (len(beyond.BC_CANDIDATES) + len(beyond.ANCHORED_CANDIDATES)))]
+
+
+def test_the_checkpoint_check_sets_the_kept_policys_score_beside_the_final_one():
+    tasks = tasks_with(SCORES)
+    assert beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50) == []  # runs made without it
+    for runs in tasks["hopper-medium"].values():
+        for run in runs:  # the kept policy scores 5 more than the final evaluations, kept at update 2
+            run["checkpoint_selection"] = {"update": 2, "selection_distance": 0.1, "score": run["final_score"] + 5}
+    lines = beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50)
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines if line.startswith("| hopper-medium")]
+    # the selected BC is bc_demos_own (scores 20, 21), the selected anchored setting anchored_t1 (40, 41)
+    assert rows == [
+        ["hopper-medium", "bc_demos_selected (bc_demos_own)", "20.5 ± 0.7", "25.5 ± 0.7", "+5.0", "2"],
+        ["hopper-medium", "anchored_selected (anchored_t1)", "40.5 ± 0.7", "45.5 ± 0.7", "+5.0", "2"],
+    ]
+    probabilities = {line.split(" | ", 1)[1]: line.split(" | ")[0] for line in lines if line.startswith("| 1.00")}
+    assert "anchored_selected, checkpoint selected | anchored_selected |" in probabilities
+    assert "bc_demos_selected, checkpoint selected | bc_demos_selected |" in probabilities
+
+    del tasks["hopper-medium"]["anchored_t1"][0]["checkpoint_selection"]  # one run made without it: no row
+    assert beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50) == []

@@ -5,6 +5,8 @@
 # 2nd one (5e5 updates), evaluating every 1e3 iterations (= every 500 updates, 1000 evaluations).
 # A run is identified by (profile, source, task, algorithm, seed): change a budget under a new profile name,
 # not in place, or finished runs in an existing runs.jsonl will not match the new settings.
+# `selection_episodes` (default 0) adds checkpoint selection by the state distance to D* on episodes of its own; it
+# changes no evaluation, so it is outside the settings hash and a run's record says whether it had it.
 
 defaults:  # shared by every profile (the paper's hyper-parameter table); a profile may override any of them
   batch_size: 64
@@ -105,7 +107,10 @@ profiles:
       profile: on hopper-medium-replay the curves of BC on D and of ADR at 5e5 updates are flat from their first
       evaluation (25k updates) on, and BC on D* gains nothing from more updates (its final score at 5e5, 79.4,
       is below its 2e4 one, 101.0), so 1e5 updates (5x `standard`), an evaluation every 10k (the curve that shows it
-      flattened), the final score the mean of the last 3 (80k-100k). Estimators as in `standard`.
+      flattened), the final score the mean of the last 3 (80k-100k). Estimators as in `standard`. From
+      halfcheetah-medium-replay on (the five tasks not run before it), each imitation run also keeps the policy
+      nearest D* at its evaluations, measured on 5 selection episodes of its own, and scores it at the end
+      (checkpoint selection, a held-out test of it: docs/beyond-the-paper.md); final scores are unchanged by it.
     source: local
     tasks: [gym_mujoco]
     n_demos: [5, 1]
@@ -117,6 +122,7 @@ profiles:
     eval_every: 10000
     eval_episodes: 10
     final_window: 3
+    selection_episodes: 5  # checkpoint selection; not in the settings hash (it changes nothing trained)
 
   robustness:
     description: >-

@@ -10,6 +10,10 @@ at its final evaluations are from D*'s), never from a return:
 
 Each selected method is reported on every seed of the chosen setting, as a user who chose the setting by the
 criterion would get it.
+
+Runs made with checkpoint selection (the profile's ``selection_episodes``) also carry the score of the policy each
+kept at its smallest state distance on episodes of its own; :func:`checkpoint_check` sets it beside the final
+score of the two selected methods, on the tasks that have it (a held-out test: it joined after four tasks).
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ TRAINED_ON_D = ("bc_all", "adr_density_ratio", *ANCHORED_CANDIDATES, "iswbc", "d
 # The runs the criterion check orders across: BC on D, both BCs on D* and the anchored objective at the five
 # temperatures with D's statistics (every task has had them from the start; the two with D*'s own joined later).
 CRITERION_RUNS = ("bc_all", *BC_CANDIDATES, *ANCHORED_WITH_D_STATISTICS)
+CHECKPOINTED = "{}, checkpoint selected"  # a selected method's runs scored at the policy their selection kept
 
 
 def final_distance(record: dict) -> float:
@@ -159,6 +164,7 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
         lines += ["", *per_task_check(setting_tasks, chosen), ""]
         lines += [*target_check(setting, probabilities, verdicts, len(complete)), "", *curve_changes(setting_tasks), ""]
         lines += [*_weight_table(setting_tasks, chosen), "", *criterion_check(setting_tasks), ""]
+        lines += [*checkpoint_check(setting_tasks, chosen, reps), ""]
     return lines
 
 
@@ -319,3 +325,59 @@ def _weight_table(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict])
         return []
     header = "| task | anchored_selected is | mean W on D^ | mean W on D* | D*'s share of the weight |"
     return [header, "|---|---|---|---|---|", *rows]
+
+
+def checkpoint_scored(record: dict) -> dict:
+    """``record`` with the score of the policy its checkpoint selection kept as its final score."""
+    return {**record, "final_score": record["checkpoint_selection"]["score"]}
+
+
+def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict], reps: int) -> list[str]:
+    """Per task whose runs of both selected methods all carry ``checkpoint_selection``: their final score beside
+    the score of the policy kept nearest D* (mean +- std over seeds) and the median update kept; then, over those
+    tasks, P(improvement) of the checkpoint-selected methods over the final ones (rliable, 95% CIs). Nothing in
+    it changes the benchmark's verdicts: the issue's method is the final-score one."""
+    from rliable import metrics
+
+    methods = (SELECTED_BC, SELECTED_ANCHORED)
+    variants: dict[str, dict[str, Records]] = {}
+    rows = []
+    for task, algorithms in sorted(tasks.items()):
+        runs = {name: algorithms.get(name, []) for name in methods}
+        if not all(runs.values()) or not all("checkpoint_selection" in r for rs in runs.values() for r in rs):
+            continue
+        variants[task] = dict(runs)
+        for name, records in runs.items():
+            kept = [checkpoint_scored(r) for r in records]
+            variants[task][CHECKPOINTED.format(name)] = kept
+            final, scored = [r["final_score"] for r in records], [r["final_score"] for r in kept]
+            update = np.median([r["checkpoint_selection"]["update"] for r in records])
+            rows.append(
+                f"| {task} | {name} ({chosen[task][name]}) | {mean_std(final)} | {mean_std(scored)} | "
+                f"{np.mean(scored) - np.mean(final):+.1f} | {update:.0f} |"
+            )
+    if not rows:
+        return []
+    lines = [
+        "Checkpoint selection (the policy each run kept at its smallest state distance on selection episodes of "
+        "its own, scored on episodes no evaluation used):",
+        "",
+        "| task | method (setting) | final score | checkpoint-selected score | difference | median update kept |",
+        "|---|---|---|---|---|---|",
+        *rows,
+    ]
+    seeds = shared_seeds(variants, list(variants))
+    if not seeds:
+        return lines
+    matrices = score_matrices(variants, list(variants), seeds)
+    anchored, bc = CHECKPOINTED.format(SELECTED_ANCHORED), CHECKPOINTED.format(SELECTED_BC)
+    pairs = [(anchored, SELECTED_ANCHORED), (bc, SELECTED_BC), (anchored, SELECTED_BC), (anchored, bc)]
+    points, intervals = interval_estimates(
+        {f"{x} | {y}": (matrices[x], matrices[y]) for x, y in pairs}, metrics.probability_of_improvement, reps
+    )
+    lines += ["", f"Over {len(variants)} tasks x {len(seeds)} seeds:", "", "| P(X > Y) | X | Y |", "|---|---|---|"]
+    for x, y in pairs:
+        key = f"{x} | {y}"
+        low, high = (float(np.ravel(v)[0]) for v in intervals[key])
+        lines.append(f"| {float(np.ravel(points[key])[0]):.2f} [{low:.2f}, {high:.2f}] | {x} | {y} |")
+    return lines
