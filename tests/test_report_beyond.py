@@ -101,6 +101,26 @@ def test_the_section_reports_each_setting_against_both_baselines():
     assert "| hopper-medium | anchored_t1 | 2 | -1 | 0.8 |" in text  # the weight table names the chosen setting
 
 
+def test_the_targets_are_the_beyond_benchmarks_only():
+    with_targets = "\n".join(beyond.beyond_section(tasks_with(SCORES), reps=50))
+    without = "\n".join(beyond.beyond_section(tasks_with(SCORES), reps=50, targets=False))
+    assert "The issue's targets" in with_targets and "The issue's targets" not in without
+    assert "| anchored_selected |" in without  # the rest of the section stays
+
+
+def test_a_figure_over_rows_shows_the_selected_methods_in_place_of_their_candidates():
+    tasks = tasks_with(SCORES)
+    tasks["hopper-medium__w0.3"] = tasks_with(SCORES)["hopper-medium"]
+    tasks["hopper-medium__w0.3"]["anchored_t1"] = [  # under noise anchored_t1 is far: BC on D* (own) is kept
+        record("anchored_t1", seed, score, 5.0) for seed, score in ((0, 40.0), (2, 41.0))
+    ]
+    shown = beyond.with_selected_methods(tasks)
+    names = {"bc_all", "bc_demos", "bc_demos_selected", "anchored_selected"}
+    assert {row: set(algorithms) for row, algorithms in shown.items()} == dict.fromkeys(tasks, names)
+    assert shown["hopper-medium"]["anchored_selected"] == tasks["hopper-medium"]["anchored_t1"]
+    assert shown["hopper-medium__w0.3"]["anchored_selected"] == tasks["hopper-medium__w0.3"]["bc_demos_own"]
+
+
 def test_the_weight_table_prints_no_w_where_the_selection_kept_bc_on_demonstrations():
     tasks = tasks_with(SCORES)
     for run in tasks["hopper-medium"]["bc_demos_own"]:

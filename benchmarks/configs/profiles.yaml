@@ -130,12 +130,15 @@ profiles:
       actions, a + w N(0, 1) clipped to the action bounds and drawn once per seed (ADR's
       demonstrations_action_noise), w in {0, 0.1, 0.3, 0.6, 0.9}, on the four -medium tasks; ADR as the paper
       runs it (Eq. 11) and BC on D*, at the standard budget, 4 seeds. Rows `task__w<w>` in the report, and a
-      figure of the final score against w. The method of the `beyond` benchmark joins once that benchmark has
-      named one (it has not yet). Not run yet.
+      figure of the final score against w. The `beyond` benchmark's method, `anchored_selected`, joins with its
+      candidates (BC on D* with D*'s own statistics and the seven anchored settings), selected per row by the
+      state distance to D*'s states (which the noise does not touch), as a user with noisy demonstrations would
+      select; at this budget, not the beyond profile's.
     source: local
     tasks: [hopper-medium, halfcheetah-medium, walker2d-medium, ant-medium]
     demonstrations_action_noise: [0.0, 0.1, 0.3, 0.6, 0.9]
-    algorithms: [adr_upper_bound, bc_demos]
+    algorithms: [adr_upper_bound, bc_demos, bc_demos_own, anchored_t05, anchored_t1, anchored_t2, anchored_t4,
+                 anchored_t8, anchored_own_t4, anchored_own_t8]
     seeds: [0, 2, 4, 6]
     density_steps: 5000
     updates: 20000

@@ -95,6 +95,17 @@ def chosen_candidates(records: Records, config: Config, source: str, n_demos: in
     }
 
 
+def with_selected_methods(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:
+    """``tasks`` with the two selected methods in place of the candidates they choose from, per row and setting
+    (``bc_demos``, the paper's BC on D*, stays): the methods a user can run, as a figure over rows shows them."""
+    candidates = {*BC_CANDIDATES, *ANCHORED_CANDIDATES} - {"bc_demos"}
+    merged: dict[str, dict[str, Records]] = {}
+    for setting_tasks in settings(tasks).values():
+        for task, algorithms in with_selections(setting_tasks)[0].items():
+            merged[task] = {name: runs for name, runs in algorithms.items() if name not in candidates}
+    return merged
+
+
 def settings(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, dict[str, Records]]]:
     """``{"LfD(n)": tasks of that D* size}``, from the runs' ``n_demos``."""
     split: dict[str, dict[str, dict[str, Records]]] = {}
@@ -119,9 +130,10 @@ def _probabilities(matrices: dict[str, np.ndarray], reps: int) -> dict[tuple[str
     }
 
 
-def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]:
+def beyond_section(tasks: dict[str, dict[str, Records]], reps: int, targets: bool = True) -> list[str]:
     """The section's Markdown: per setting, a table of final scores with the selections, the aggregates and the
-    probabilities of improvement over the selected BC on D* and over BC on D, and the anchored runs' weights."""
+    probabilities of improvement over the selected BC on D* and over BC on D, and the anchored runs' weights;
+    with ``targets``, the issue's targets (they are the ``beyond`` benchmark's, not another profile's)."""
     lines = ["## Beyond the paper: against the stronger BC on D*", ""]
     for setting, setting_tasks in settings(tasks).items():
         setting_tasks, chosen = with_selections(setting_tasks)
@@ -162,7 +174,9 @@ def beyond_section(tasks: dict[str, dict[str, Records]], reps: int) -> list[str]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         verdicts = per_task_verdicts(setting_tasks, chosen)
         lines += ["", *per_task_check(setting_tasks, chosen), ""]
-        lines += [*target_check(setting, probabilities, verdicts, len(complete)), "", *curve_changes(setting_tasks), ""]
+        if targets:
+            lines += [*target_check(setting, probabilities, verdicts, len(complete)), ""]
+        lines += [*curve_changes(setting_tasks), ""]
         lines += [*_weight_table(setting_tasks, chosen), "", *criterion_check(setting_tasks), ""]
         lines += [*checkpoint_check(setting_tasks, chosen, reps), ""]
     return lines

@@ -15,7 +15,7 @@ import numpy as np
 from _bench_config import Config, ConfigError
 from _bench_io import machine
 
-from .beyond import ANCHORED_CANDIDATES, beyond_section
+from .beyond import ANCHORED_CANDIDATES, beyond_section, with_selected_methods
 from .figures import (
     adr_actions_files_missing,
     plot_action_tsne,
@@ -178,7 +178,7 @@ def _group_section(
     ]
     lines += _aggregate_section(config, on_current_data, img_dir, stem, options)
     if any(name in ANCHORED_CANDIDATES for name in names_of(on_current_data)):
-        lines += beyond_section(without_oracles(config, on_current_data), options.reps)
+        lines += beyond_section(without_oracles(config, on_current_data), options.reps, targets=profile == "beyond")
     plot_curves(config, source, tasks, img_dir / f"curves_{stem}.png")
     lines += ["### Learning curves", "", f"![learning curves](img/curves_{stem}.png)", ""]
     if plot_ood_heatmap(config, out_dir, tasks, img_dir / f"ood_{stem}.png"):
@@ -191,12 +191,15 @@ def _group_section(
             f"![OOD heatmap](img/ood_{stem}.png)",
             "",
         ]
-    if plot_noise(config, tasks, img_dir / f"noise_{stem}.png"):
+    noisy = with_selected_methods(tasks) if any(n in ANCHORED_CANDIDATES for n in names_of(tasks)) else tasks
+    if plot_noise(config, noisy, img_dir / f"noise_{stem}.png"):
         lines += [
             "### Robustness to noise on the demonstrations' actions",
             "",
             "Final score against w, where D*'s actions are `a + w N(0, 1)` clipped to the bounds (the rows "
-            "`task__w<w>` above; w = 0 is the task's own row): mean over seeds, bars ± sample std.",
+            "`task__w<w>` above; w = 0 is the task's own row): mean over seeds, bars ± sample std. Where the "
+            "beyond method's candidates ran, `bc_demos_selected` and `anchored_selected` (chosen per row by the "
+            "state distance to D*, as in the beyond section) stand for them.",
             "",
             f"![robustness to action noise](img/noise_{stem}.png)",
             "",
