@@ -287,6 +287,8 @@ def _read_profiles(path: Path) -> dict[str, Profile]:
             raise ConfigError(f"{path}: profile {name!r} lacks {error.args[0]!r}.") from error
         if profiles[name].updates % profiles[name].eval_every:
             raise ConfigError(f"{path}: profile {name!r}: updates must be a multiple of eval_every.")
+        if profiles[name].selection_episodes < 0:
+            raise ConfigError(f"{path}: profile {name!r}: selection_episodes must be 0 (none) or more.")
     return profiles
 
 

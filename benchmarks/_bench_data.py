@@ -137,8 +137,9 @@ def episode_seeds(seed: int, evaluation: int, n_episodes: int) -> list[int]:
 
 
 def selection_seeds(seed: int, evaluation: int, n_episodes: int) -> list[int]:
-    """The reset seeds of an evaluation's checkpoint-selection episodes: apart from :func:`episode_seeds`', so
-    that the policy a selection keeps is scored on episodes the selection did not see."""
+    """The reset seeds of an evaluation's checkpoint-selection episodes: a stream apart from
+    :func:`episode_seeds` (whose ``[seed, evaluation]`` is ``[seed, evaluation, 0]``: no other stream may use 0),
+    so that the policy a selection keeps is scored on episodes the selection did not see."""
     state = np.random.SeedSequence([seed, evaluation, 1]).generate_state(n_episodes)
     return [int(s) for s in state]
 

@@ -2,8 +2,9 @@
 
 A run trains in chunks of ``eval_every`` policy updates (``ADR.learn(..., reset_num_timesteps=False)``); after
 each chunk it evaluates ``eval_episodes`` episodes and writes a checkpoint (the model, the torch RNG state, the
-density weights W and the evaluations so far). A killed run resumes from its last checkpoint and continues
-exactly as if it had not been interrupted: the RNG state and W are restored, so the numbers are the same.
+density weights W, the evaluations so far and, with checkpoint selection, the policy it keeps). A killed run
+resumes from its last checkpoint and continues exactly as if it had not been interrupted: the RNG state and W are
+restored, so the numbers are the same.
 Workers run one torch thread each; their output goes to ``<out>/logs/<key>/``.
 """
 
@@ -232,30 +233,44 @@ def _evaluate_and_checkpoint(
 def _select_checkpoint(job: RunJob, model, state, env, reference, demo_states: np.ndarray) -> None:
     """Checkpoint selection (``Profile.selection_episodes``), after each evaluation: the selection episodes' state
     distance to D* (no return is read), the policy kept where it is the smallest so far (ties keep the earlier);
-    after the last evaluation the kept policy is scored on episodes no evaluation or selection used. A run begun
-    without it (a checkpoint of a profile that had none) gets none: a selection over part of a run is another one."""
+    after the last evaluation :func:`_score_kept_policy`. A selection over part of a run is another one, so a run
+    begun without it, or resumed with another number of selection episodes, gets none (its record no
+    ``checkpoint_selection``). Its time goes to ``selection_wall_s``, not to ``wall_s``, which stays comparable."""
     profile, evaluation = job.profile, state["evaluations"][-1]
+    kept = state.get("checkpoint_selection")
+    if "state_distance" not in evaluation:
+        return  # states the distance cannot read (Kitchen's dict observations): no selection
     if any("selection_distance" not in earlier for earlier in state["evaluations"][:-1]):
         return
+    if kept is not None and kept["selection_episodes"] != profile.selection_episodes:
+        return
+    start = time.time()
     states: list = []
     seeds = selection_seeds(job.seed, len(state["evaluations"]) - 1, profile.selection_episodes)
     evaluate(model, env, job.task, reference, seeds, states)  # its return is dropped: only the states count
-    distance = state_distance(states, demo_states).get("state_distance")
-    if distance is None:
-        return  # states the distance cannot read (Kitchen's dict observations): no selection
+    distance = state_distance(states, demo_states)["state_distance"]
     evaluation["selection_distance"] = distance
-    kept = state.get("checkpoint_selection")
     if kept is None or distance < kept["selection_distance"]:
         state[SELECTED_POLICY] = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
         state["checkpoint_selection"] = {"update": evaluation["update"], "selection_distance": distance,
                                          "selection_episodes": profile.selection_episodes}  # fmt: skip
     if len(state["evaluations"]) == profile.updates // profile.eval_every:
-        current = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+        _score_kept_policy(job, model, state, env, reference)
+    state["selection_wall_s"] = state.get("selection_wall_s", 0.0) + time.time() - start
+
+
+def _score_kept_policy(job: RunJob, model, state, env, reference) -> None:
+    """The kept policy's score on ``eval_episodes`` episodes that no evaluation or selection used (the index after
+    the last evaluation's), and the last policy's on the same episodes (``last_policy_score``: a paired view)."""
+    fresh = episode_seeds(job.seed, len(state["evaluations"]), job.profile.eval_episodes)
+    last = evaluate(model, env, job.task, reference, fresh)
+    current = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    try:
         model.policy.load_state_dict(state[SELECTED_POLICY])
-        fresh = episode_seeds(job.seed, len(state["evaluations"]), profile.eval_episodes)  # the index after the last
         scored = evaluate(model, env, job.task, reference, fresh)
+    finally:
         model.policy.load_state_dict(current)
-        state["checkpoint_selection"].update(scored)
+    state["checkpoint_selection"].update(scored, last_policy_score=last["score"])
 
 
 # ------------------------------------------------------------------------------------------------ seeds stacked
@@ -410,7 +425,8 @@ def _record(
     }
     if any("state_distance" in e for e in evaluations):
         record["state_distance"] = [[e["update"], e["state_distance"]] for e in evaluations if "state_distance" in e]
-    if "checkpoint_selection" in state:
+    if "score" in state.get("checkpoint_selection", {}):  # a selection over the whole run (_select_checkpoint)
+        record["selection_wall_s"] = state["selection_wall_s"]
         record["selection_distance"] = [[e["update"], e["selection_distance"]] for e in evaluations
                                         if "selection_distance" in e]  # fmt: skip
         record["checkpoint_selection"] = state["checkpoint_selection"]

@@ -1378,14 +1378,16 @@ def test_warm_start_curves_starts_anchored_selected_from_the_beyond_pick(bench, 
         warm_start_curves.main(argv)
 
 
-def _selection_plan(bench, out: Path, selection_episodes: int) -> _bench_plan.Plan:
-    """The smoke plan of BC on D* (seed 0) with checkpoint selection at ``selection_episodes`` episodes."""
+def _selection_plan(
+    bench, out: Path, selection_episodes: int, algorithm: str = "bc_demos", seeds: tuple[int, ...] = (0,)
+) -> _bench_plan.Plan:
+    """The smoke plan of ``algorithm`` with checkpoint selection at ``selection_episodes`` episodes."""
     import dataclasses
 
     config = _bench_config.load_config(extra_suites=[bench["suite"]])
     tasks = _bench_config.select_tasks(config, "tiny", ["hopper-*"])
     profile = dataclasses.replace(config.profiles["smoke"], selection_episodes=selection_episodes)
-    return _bench_plan.make_plan(tasks, _bench_config.resolve_algorithms(config, ["bc_demos"]), [0], profile, out)
+    return _bench_plan.make_plan(tasks, _bench_config.resolve_algorithms(config, [algorithm]), seeds, profile, out)
 
 
 def test_checkpoint_selection_keeps_the_policy_nearest_d_star_and_changes_nothing_else(bench, first_run, tmp_path):
@@ -1402,15 +1404,46 @@ def test_checkpoint_selection_keeps_the_policy_nearest_d_star_and_changes_nothin
     chosen = record["checkpoint_selection"]
     assert chosen["update"] == min(distances, key=distances.get)
     assert chosen["selection_distance"] == min(distances.values())
-    assert chosen["selection_episodes"] == 2 and np.isfinite(chosen["score"])
+    assert chosen["selection_episodes"] == 2 and record["selection_wall_s"] > 0
+    last = record["evaluations"][-1][0]
+    assert chosen["update"] < last, "these data keep an earlier policy: the rest of the test relies on it"
+    assert chosen["score"] != chosen["last_policy_score"]  # the kept policy is scored, not the last one
 
-    # killed after two evaluations and resumed: the same selection and the same score of the kept policy
+    # stopped after the kept policy's evaluation and resumed: the checkpoint's kept policy is the one scored
+    stop = next(i for i, (update, _) in enumerate(record["evaluations"], 1) if update == chosen["update"])
     (stopped,) = _selection_plan(bench, tmp_path / "stopped", 2).runs
-    assert _bench_worker.train_run(stopped, max_evaluations=2) is None
+    assert _bench_worker.train_run(stopped, max_evaluations=stop) is None
     assert _bench_worker.train_run(stopped)["checkpoint_selection"] == chosen
 
-    # a run begun without selection and resumed with it gets none (a selection over part of a run is another one)
-    (begun,) = _selection_plan(bench, tmp_path / "begun", 0).runs
-    assert _bench_worker.train_run(begun, max_evaluations=2) is None
-    (resumed,) = _selection_plan(bench, tmp_path / "begun", 2).runs
-    assert "checkpoint_selection" not in _bench_worker.train_run(resumed)
+    # a selection over part of a run is another one: begun without it, or resumed with another number of
+    # selection episodes (none included), the run's record has none
+    for first, then in ((0, 2), (2, 3), (2, 0)):
+        (begun,) = _selection_plan(bench, tmp_path / f"begun{first}{then}", first).runs
+        assert _bench_worker.train_run(begun, max_evaluations=2) is None
+        (resumed,) = _selection_plan(bench, tmp_path / f"begun{first}{then}", then).runs
+        finished = _bench_worker.train_run(resumed)
+        assert "checkpoint_selection" not in finished and "selection_wall_s" not in finished
+
+
+def test_checkpoint_selection_changes_no_evaluation_of_seeds_trained_stacked(bench, tmp_path):
+    with_it = _bench_worker.train_group(
+        _bench_plan.RunGroup(tuple(_selection_plan(bench, tmp_path / "with", 2, "bc_all", (0, 2)).runs))
+    )
+    without = _bench_worker.train_group(
+        _bench_plan.RunGroup(tuple(_selection_plan(bench, tmp_path / "without", 0, "bc_all", (0, 2)).runs))
+    )
+    assert [r["evaluations"] for r in with_it] == [r["evaluations"] for r in without]
+    assert all("score" in r["checkpoint_selection"] for r in with_it)
+    assert not any("checkpoint_selection" in r for r in without)
+
+
+def test_a_negative_number_of_selection_episodes_is_refused(tmp_path):
+    profiles = tmp_path / "profiles.yaml"
+    profiles.write_text(
+        "profiles:\n  p:\n    source: local\n    tasks: [t]\n    algorithms: [bc_all]\n    seeds: [0]\n"
+        "    density_steps: 1\n    updates: 2\n    eval_every: 1\n    eval_episodes: 1\n    final_window: 1\n"
+        "    batch_size: 2\n    learning_rate: 0.1\n    density_estimator: vae\n    density_learning_rate: 0.1\n"
+        "    density_batch_size: 2\n    n_importance_samples: 1\n    log_interval: 1\n    selection_episodes: -1\n"
+    )
+    with pytest.raises(_bench_config.ConfigError, match="selection_episodes must be 0"):
+        _bench_config._read_profiles(profiles)

@@ -114,7 +114,7 @@ def test_a_figure_over_rows_shows_the_selected_methods_in_place_of_their_candida
     tasks["hopper-medium__w0.3"]["anchored_t1"] = [  # under noise anchored_t1 is far: BC on D* (own) is kept
         record("anchored_t1", seed, score, 5.0) for seed, score in ((0, 40.0), (2, 41.0))
     ]
-    shown = beyond.with_selected_methods(tasks)
+    shown = beyond.selected_in_place_of_candidates(tasks)
     names = {"bc_all", "bc_demos", "bc_demos_selected", "anchored_selected"}
     assert {row: set(algorithms) for row, algorithms in shown.items()} == dict.fromkeys(tasks, names)
     assert shown["hopper-medium"]["anchored_selected"] == tasks["hopper-medium"]["anchored_t1"]
@@ -264,17 +264,20 @@ def test_the_checkpoint_check_sets_the_kept_policys_score_beside_the_final_one()
     assert beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50) == []  # runs made without it
     for runs in tasks["hopper-medium"].values():
         for run in runs:  # the kept policy scores 5 more than the final evaluations, kept at update 2
-            run["checkpoint_selection"] = {"update": 2, "selection_distance": 0.1, "score": run["final_score"] + 5}
+            run["checkpoint_selection"] = {"update": 2, "selection_distance": 0.1, "score": run["final_score"] + 5,
+                                           "last_policy_score": run["final_score"]}  # fmt: skip
     lines = beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50)
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines if line.startswith("| hopper-medium")]
     # the selected BC is bc_demos_own (scores 20, 21), the selected anchored setting anchored_t1 (40, 41)
     assert rows == [
-        ["hopper-medium", "bc_demos_selected (bc_demos_own)", "20.5 ± 0.7", "25.5 ± 0.7", "+5.0", "2"],
-        ["hopper-medium", "anchored_selected (anchored_t1)", "40.5 ± 0.7", "45.5 ± 0.7", "+5.0", "2"],
+        ["hopper-medium", "bc_demos_selected (bc_demos_own)", "20.5 ± 0.7", "25.5 ± 0.7", "+5.0", "20.5 ± 0.7", "2"],
+        ["hopper-medium", "anchored_selected (anchored_t1)", "40.5 ± 0.7", "45.5 ± 0.7", "+5.0", "40.5 ± 0.7", "2"],
     ]
     probabilities = {line.split(" | ", 1)[1]: line.split(" | ")[0] for line in lines if line.startswith("| 1.00")}
     assert "anchored_selected, checkpoint selected | anchored_selected |" in probabilities
     assert "bc_demos_selected, checkpoint selected | bc_demos_selected |" in probabilities
 
-    del tasks["hopper-medium"]["anchored_t1"][0]["checkpoint_selection"]  # one run made without it: no row
+    del tasks["hopper-medium"]["anchored_t1"][0]["checkpoint_selection"]["score"]  # one over part of its run
+    assert beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50) == []
+    del tasks["hopper-medium"]["anchored_t1"][0]["checkpoint_selection"]  # one made without it: no row either
     assert beyond.checkpoint_check(*beyond.with_selections(tasks), reps=50) == []

@@ -133,7 +133,7 @@ profiles:
       figure of the final score against w. The `beyond` benchmark's method, `anchored_selected`, joins with its
       candidates (BC on D* with D*'s own statistics and the seven anchored settings), selected per row by the
       state distance to D*'s states (which the noise does not touch), as a user with noisy demonstrations would
-      select; at this budget, not the beyond profile's.
+      select; at this budget, not the beyond profile's. Not run yet.
     source: local
     tasks: [hopper-medium, halfcheetah-medium, walker2d-medium, ant-medium]
     demonstrations_action_noise: [0.0, 0.1, 0.3, 0.6, 0.9]

@@ -13,7 +13,8 @@ criterion would get it.
 
 Runs made with checkpoint selection (the profile's ``selection_episodes``) also carry the score of the policy each
 kept at its smallest state distance on episodes of its own; :func:`checkpoint_check` sets it beside the final
-score of the two selected methods, on the tasks that have it (a held-out test: it joined after four tasks).
+score of the two selected methods, on the tasks that have it (a held-out test: it joined from the sixth task on,
+halfcheetah-medium-replay).
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ TRAINED_ON_D = ("bc_all", "adr_density_ratio", *ANCHORED_CANDIDATES, "iswbc", "d
 # The runs the criterion check orders across: BC on D, both BCs on D* and the anchored objective at the five
 # temperatures with D's statistics (every task has had them from the start; the two with D*'s own joined later).
 CRITERION_RUNS = ("bc_all", *BC_CANDIDATES, *ANCHORED_WITH_D_STATISTICS)
-CHECKPOINTED = "{}, checkpoint selected"  # a selected method's runs scored at the policy their selection kept
+# a selected method's runs scored at the policy their checkpoint selection kept (a format string: the method)
+CHECKPOINT_SELECTED_LABEL = "{}, checkpoint selected"
 
 
 def final_distance(record: dict) -> float:
@@ -95,7 +97,7 @@ def chosen_candidates(records: Records, config: Config, source: str, n_demos: in
     }
 
 
-def with_selected_methods(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:
+def selected_in_place_of_candidates(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, Records]]:
     """``tasks`` with the two selected methods in place of the candidates they choose from, per row and setting
     (``bc_demos``, the paper's BC on D*, stays): the methods a user can run, as a figure over rows shows them."""
     candidates = {*BC_CANDIDATES, *ANCHORED_CANDIDATES} - {"bc_demos"}
@@ -341,6 +343,11 @@ def _weight_table(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict])
     return [header, "|---|---|---|---|---|", *rows]
 
 
+def scored_selection(record: dict) -> bool:
+    """Whether ``record``'s checkpoint selection covered its whole run (the worker then scored the kept policy)."""
+    return "score" in record.get("checkpoint_selection", {})
+
+
 def checkpoint_scored(record: dict) -> dict:
     """``record`` with the score of the policy its checkpoint selection kept as its final score."""
     return {**record, "final_score": record["checkpoint_selection"]["score"]}
@@ -349,8 +356,10 @@ def checkpoint_scored(record: dict) -> dict:
 def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dict], reps: int) -> list[str]:
     """Per task whose runs of both selected methods all carry ``checkpoint_selection``: their final score beside
     the score of the policy kept nearest D* (mean +- std over seeds) and the median update kept; then, over those
-    tasks, P(improvement) of the checkpoint-selected methods over the final ones (rliable, 95% CIs). Nothing in
-    it changes the benchmark's verdicts: the issue's method is the final-score one."""
+    tasks, P(improvement) of the checkpoint-selected methods over the final ones (rliable, 95% CIs). The final
+    score and the kept policy's come from different episodes; the last policy's score on the kept policy's
+    episodes is beside them, a paired view. Nothing in it changes the benchmark's verdicts: the issue's method
+    is the final-score one."""
     from rliable import metrics
 
     methods = (SELECTED_BC, SELECTED_ANCHORED)
@@ -358,17 +367,18 @@ def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dic
     rows = []
     for task, algorithms in sorted(tasks.items()):
         runs = {name: algorithms.get(name, []) for name in methods}
-        if not all(runs.values()) or not all("checkpoint_selection" in r for rs in runs.values() for r in rs):
+        if not all(runs.values()) or not all(scored_selection(r) for rs in runs.values() for r in rs):
             continue
         variants[task] = dict(runs)
         for name, records in runs.items():
             kept = [checkpoint_scored(r) for r in records]
-            variants[task][CHECKPOINTED.format(name)] = kept
+            variants[task][CHECKPOINT_SELECTED_LABEL.format(name)] = kept
             final, scored = [r["final_score"] for r in records], [r["final_score"] for r in kept]
+            last = [r["checkpoint_selection"].get("last_policy_score", np.nan) for r in records]
             update = np.median([r["checkpoint_selection"]["update"] for r in records])
             rows.append(
                 f"| {task} | {name} ({chosen[task][name]}) | {mean_std(final)} | {mean_std(scored)} | "
-                f"{np.mean(scored) - np.mean(final):+.1f} | {update:.0f} |"
+                f"{np.mean(scored) - np.mean(final):+.1f} | {mean_std(last)} | {update:.0f} |"
             )
     if not rows:
         return []
@@ -376,15 +386,16 @@ def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dic
         "Checkpoint selection (the policy each run kept at its smallest state distance on selection episodes of "
         "its own, scored on episodes no evaluation used):",
         "",
-        "| task | method (setting) | final score | checkpoint-selected score | difference | median update kept |",
-        "|---|---|---|---|---|---|",
+        "| task | method (setting) | final score | checkpoint-selected score | difference | last policy on the "
+        "same episodes | median update kept |",
+        "|---|---|---|---|---|---|---|",
         *rows,
     ]
     seeds = shared_seeds(variants, list(variants))
     if not seeds:
         return lines
     matrices = score_matrices(variants, list(variants), seeds)
-    anchored, bc = CHECKPOINTED.format(SELECTED_ANCHORED), CHECKPOINTED.format(SELECTED_BC)
+    anchored, bc = CHECKPOINT_SELECTED_LABEL.format(SELECTED_ANCHORED), CHECKPOINT_SELECTED_LABEL.format(SELECTED_BC)
     pairs = [(anchored, SELECTED_ANCHORED), (bc, SELECTED_BC), (anchored, SELECTED_BC), (anchored, bc)]
     points, intervals = interval_estimates(
         {f"{x} | {y}": (matrices[x], matrices[y]) for x, y in pairs}, metrics.probability_of_improvement, reps

@@ -15,7 +15,7 @@ import numpy as np
 from _bench_config import Config, ConfigError
 from _bench_io import machine
 
-from .beyond import ANCHORED_CANDIDATES, beyond_section, with_selected_methods
+from .beyond import ANCHORED_CANDIDATES, beyond_section, selected_in_place_of_candidates
 from .figures import (
     adr_actions_files_missing,
     plot_action_tsne,
@@ -191,7 +191,8 @@ def _group_section(
             f"![OOD heatmap](img/ood_{stem}.png)",
             "",
         ]
-    noisy = with_selected_methods(tasks) if any(n in ANCHORED_CANDIDATES for n in names_of(tasks)) else tasks
+    selecting = any(name in ANCHORED_CANDIDATES for name in names_of(on_current_data))
+    noisy = selected_in_place_of_candidates(on_current_data) if selecting else tasks
     if plot_noise(config, noisy, img_dir / f"noise_{stem}.png"):
         lines += [
             "### Robustness to noise on the demonstrations' actions",
