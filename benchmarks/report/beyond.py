@@ -13,8 +13,8 @@ criterion would get it.
 
 Runs made with checkpoint selection (the profile's ``selection_episodes``) also carry the score of the policy each
 kept at its smallest state distance on episodes of its own; :func:`checkpoint_check` sets it beside the final
-score of the two selected methods, on the tasks that have it (a held-out test: it joined from the sixth task on,
-halfcheetah-medium-replay).
+score of the two selected methods, on the tasks that have it (a held-out test: it joined during the fifth task,
+halfcheetah-medium, before its runs with one demonstration).
 """
 
 from __future__ import annotations
