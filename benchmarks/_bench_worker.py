@@ -220,10 +220,10 @@ def _evaluate_and_checkpoint(
     states: list = []
     result = evaluate(model, env, job.task, reference, seeds, states)
     result.update(state_distance(states, demo_states))
+    eval_wall_s = time.time() - eval_start
     state["evaluations"].append({"update": model.num_timesteps, **result})
     if job.profile.selection_episodes:
         _select_checkpoint(job, model, state, env, reference, demo_states)
-    eval_wall_s = time.time() - eval_start
     state["wall_s"] += train_wall_s + eval_wall_s
     state["eval_wall_s"] += eval_wall_s
     log.info("update %d: score %.2f +- %.2f", model.num_timesteps, result["score"], result["score_std"])
