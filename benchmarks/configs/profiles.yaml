@@ -108,8 +108,8 @@ profiles:
       evaluation (25k updates) on, and BC on D* gains nothing from more updates (its final score at 5e5, 79.4,
       is below its 2e4 one, 101.0), so 1e5 updates (5x `standard`), an evaluation every 10k (the curve that shows it
       flattened), the final score the mean of the last 3 (80k-100k). Estimators as in `standard`. Runs begun
-      from 2026-12-24 19:09 UTC on (halfcheetah-medium's with one demonstration, and the five tasks after it)
-      also keep the policy nearest D* at their evaluations, measured on 5 selection episodes of their own, and
+      from 2026-12-24 19:09 UTC on (halfcheetah-medium's with one demonstration and its last three groups with
+      5, and the five tasks after it) also keep the policy nearest D* at their evaluations, measured on 5 selection episodes of their own, and
       score it at the end (checkpoint selection, a held-out test of it: docs/beyond-the-paper.md); final scores
       are unchanged by it.
     source: local
