@@ -251,7 +251,7 @@ def _select_checkpoint(job: RunJob, model, state, env, reference, demo_states: n
     distance = state_distance(states, demo_states)["state_distance"]
     evaluation["selection_distance"] = distance
     if kept is None or distance < kept["selection_distance"]:
-        state[SELECTED_POLICY] = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+        state[SELECTED_POLICY] = _policy_copy(model)
         state["checkpoint_selection"] = {"update": evaluation["update"], "selection_distance": distance,
                                          "selection_episodes": profile.selection_episodes}  # fmt: skip
     if len(state["evaluations"]) == profile.updates // profile.eval_every:
@@ -259,12 +259,17 @@ def _select_checkpoint(job: RunJob, model, state, env, reference, demo_states: n
     state["selection_wall_s"] = state.get("selection_wall_s", 0.0) + time.time() - start
 
 
+def _policy_copy(model) -> dict[str, Any]:
+    """A copy of ``model``'s policy parameters that later updates leave alone (``state_dict`` shares storage)."""
+    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+
 def _score_kept_policy(job: RunJob, model, state, env, reference) -> None:
     """The kept policy's score on ``eval_episodes`` episodes that no evaluation or selection used (the index after
     the last evaluation's), and the last policy's on the same episodes (``last_policy_score``: a paired view)."""
     fresh = episode_seeds(job.seed, len(state["evaluations"]), job.profile.eval_episodes)
     last = evaluate(model, env, job.task, reference, fresh)
-    current = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    current = _policy_copy(model)
     try:
         model.policy.load_state_dict(state[SELECTED_POLICY])
         scored = evaluate(model, env, job.task, reference, fresh)

@@ -119,17 +119,29 @@ def settings(tasks: dict[str, dict[str, Records]]) -> dict[str, dict[str, dict[s
     return split
 
 
-def _probabilities(matrices: dict[str, np.ndarray], reps: int) -> dict[tuple[str, str], tuple]:
+def pair_probabilities(
+    matrices: dict[str, np.ndarray], pairs: Sequence[tuple[str, str]], reps: int
+) -> dict[tuple[str, str], tuple[float, float, float]]:
+    """P(X > Y) for each pair ``(X, Y)`` of ``matrices``' methods (rliable, stratified bootstrap): the point
+    estimate and the 95% CI's bounds, keyed by the pair."""
     from rliable import metrics
 
-    pairs = {f"{x},{y}": (matrices[x], matrices[y]) for y in BASELINES if y in matrices for x in matrices if x != y}
     if not pairs:
         return {}
-    points, intervals = interval_estimates(pairs, metrics.probability_of_improvement, reps)
+    keyed = {f"{x} | {y}": (x, y) for x, y in pairs}
+    points, intervals = interval_estimates(
+        {key: (matrices[x], matrices[y]) for key, (x, y) in keyed.items()}, metrics.probability_of_improvement, reps
+    )
     return {
-        tuple(pair.split(",")): (float(np.ravel(points[pair])[0]), *[float(np.ravel(v)[0]) for v in intervals[pair]])
-        for pair in pairs
+        pair: (float(np.ravel(points[key])[0]), *(float(np.ravel(v)[0]) for v in intervals[key]))
+        for key, pair in keyed.items()
     }
+
+
+def _probabilities(matrices: dict[str, np.ndarray], reps: int) -> dict[tuple[str, str], tuple]:
+    """P(improvement) of every method over each baseline of :data:`BASELINES` that ``matrices`` holds."""
+    pairs = [(x, y) for y in BASELINES if y in matrices for x in matrices if x != y]
+    return pair_probabilities(matrices, pairs, reps)
 
 
 def beyond_section(tasks: dict[str, dict[str, Records]], reps: int, targets: bool = True) -> list[str]:
@@ -360,8 +372,6 @@ def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dic
     score and the kept policy's come from different episodes; the last policy's score on the kept policy's
     episodes is beside them, a paired view. Nothing in it changes the benchmark's verdicts: the issue's method
     is the final-score one."""
-    from rliable import metrics
-
     methods = (SELECTED_BC, SELECTED_ANCHORED)
     variants: dict[str, dict[str, Records]] = {}
     rows = []
@@ -397,12 +407,9 @@ def checkpoint_check(tasks: dict[str, dict[str, Records]], chosen: dict[str, dic
     matrices = score_matrices(variants, list(variants), seeds)
     anchored, bc = CHECKPOINT_SELECTED_LABEL.format(SELECTED_ANCHORED), CHECKPOINT_SELECTED_LABEL.format(SELECTED_BC)
     pairs = [(anchored, SELECTED_ANCHORED), (bc, SELECTED_BC), (anchored, SELECTED_BC), (anchored, bc)]
-    points, intervals = interval_estimates(
-        {f"{x} | {y}": (matrices[x], matrices[y]) for x, y in pairs}, metrics.probability_of_improvement, reps
-    )
+    probabilities = pair_probabilities(matrices, pairs, reps)
     lines += ["", f"Over {len(variants)} tasks x {len(seeds)} seeds:", "", "| P(X > Y) | X | Y |", "|---|---|---|"]
     for x, y in pairs:
-        key = f"{x} | {y}"
-        low, high = (float(np.ravel(v)[0]) for v in intervals[key])
-        lines.append(f"| {float(np.ravel(points[key])[0]):.2f} [{low:.2f}, {high:.2f}] | {x} | {y} |")
+        point, low, high = probabilities[(x, y)]
+        lines.append(f"| {point:.2f} [{low:.2f}, {high:.2f}] | {x} | {y} |")
     return lines
