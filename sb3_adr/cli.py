@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -436,7 +437,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # inside the try: a closed pipe shows here, not as a traceback at exit
+        return status
+    except BrokenPipeError:  # the reader (`grep -q`, `head`) stopped reading: not an error of the command
+        # Python's own recipe (docs of `signal`, "Note on SIGPIPE"): point stdout at devnull so that the flush
+        # at exit does not raise a second time, and exit 1 as a shell command cut off by its reader does.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except DatasetNotFoundError as error:  # what this machine offers instead, not the data layer's generic hint
         from sb3_adr.datasets.advice import advice_for
 

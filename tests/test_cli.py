@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -485,3 +488,23 @@ def test_a_failing_advice_still_shows_the_error(monkeypatch, capsys):
     assert main(["datasets", "info", "mujoco/hopper/medium-v0"]) == 2
     error = capsys.readouterr().err
     assert "'mujoco/hopper/medium-v0' is not available locally" in error and "no advice: RuntimeError: boom" in error
+
+
+def test_a_reader_that_closes_the_pipe_gets_no_traceback(tmp_path):
+    """``sb3-adr datasets info ID | grep -q ...`` closes the pipe early: the command exits 1, with nothing on stderr."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # closed before the command starts, so its first write fails whatever the timing
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "datasets"), "HF_HUB_OFFLINE": "1"}
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "sb3_adr.cli", "datasets", "list"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            env=env,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert done.stderr == ""
+    assert done.returncode == 1
