@@ -3,6 +3,7 @@ downloaded for ``--source minari``, and checked against the fingerprints its rec
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 
 from _bench_config import Task
@@ -121,12 +122,15 @@ def _other_cpu_note(records: list[dict]) -> str:
 
     here, here_kernels = cpu_model(), cpu_kernels()
     elsewhere = set()
+    kernel_sets = set()
     for record in records:
         where = record.get("machine") or {}
         cpu, kernels = where.get("cpu_model"), where.get("kernels") or {}
         if cpu is None:
             continue
         differ = sorted(k for k, v in kernels.items() if k in here_kernels and v != here_kernels[k])
+        if differ:
+            kernel_sets.add(tuple(sorted(kernels.items())))
         if cpu != here:
             elsewhere.add(cpu)
         elif differ:
@@ -136,5 +140,21 @@ def _other_cpu_note(records: list[dict]) -> str:
     return (
         f" Those runs were made on {'; '.join(sorted(elsewhere))} and this machine is {here or 'an unknown CPU'}: "
         "datasets rolled out again on another CPU can hold other episodes (docs/datasets.md, 'Remaking on another "
-        "machine')."
+        "machine')." + (_kernel_settings_note(dict(next(iter(kernel_sets)))) if len(kernel_sets) == 1 else "")
+    )
+
+
+def _kernel_settings_note(kernels: dict) -> str:
+    """How to choose those runs' kernels here (a CPU with AVX-512 runs the AVX2 ones), or which cannot be."""
+    from sb3_adr.machine import kernel_settings
+
+    settings, unreachable = kernel_settings(kernels)
+    if unreachable:
+        return f" Their {', '.join(unreachable)} kernels cannot be chosen on this machine."
+    if not settings:
+        return ""
+    assignments = " ".join(f"{name}={shlex.quote(value)}" for name, value in settings.items())
+    return (
+        f" This machine can choose their kernels: remake the datasets (--force) with `{assignments}` set, check their "
+        "fingerprints (`sb3-adr datasets info ID`), and run the benchmark with the same settings."
     )

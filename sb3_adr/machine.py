@@ -6,7 +6,8 @@ code can round some results differently in the last bit. A rollout or a training
 other numbers: the same exported actors and seeds remade Ant's datasets exactly on an AMD EPYC (AVX2) but not
 Walker2d's, both first made on an Intel Xeon whose kernels were not recorded (docs/datasets.md, "Remaking on another
 machine"). Datasets made by ``sb3-adr datasets make`` and the records of ``benchmarks/run_all.py`` say where they
-were made, so that such a difference can be explained.
+were made, so that such a difference can be explained, and :func:`kernel_settings` gives the environment variables
+with which a wider CPU chooses a narrower one's kernels, so that it can remake that CPU's numbers.
 """
 
 from __future__ import annotations
@@ -98,3 +99,77 @@ def describe_machine() -> str:
     kernels = cpu_kernels()
     paths = ", ".join(f"{name} {value}" for name, value in kernels.items() if value is not None)
     return f"{cpu_model() or 'an unknown CPU'}" + (f" ({paths})" if paths else "")
+
+
+_TORCH_ORDER = ("DEFAULT", "AVX2", "AVX512")  # torch's x86 capabilities, narrowest first
+_OPENBLAS_AVX512_CORES = ("SKYLAKEX", "COOPERLAKE", "SAPPHIRERAPIDS")  # need avx512f (OpenBLAS's dynamic cores)
+
+
+def kernel_settings(wanted: dict[str, str | None]) -> tuple[dict[str, str], list[str]]:
+    """Environment variables that make a new process on this machine choose the kernels ``wanted`` names.
+
+    A CPU with AVX-512 can run the AVX2 kernels of an older one: numpy (``NPY_DISABLE_CPU_FEATURES``), OpenBLAS
+    (``OPENBLAS_CORETYPE``) and torch (``ATEN_CPU_CAPABILITY``) read these when they load, so they must be set
+    before the process starts. With them an AVX-512 AMD EPYC remade, to the fingerprint, HalfCheetah datasets
+    first made on an AVX2 one (docs/datasets.md, "Remaking on another machine"). Kernels wider than this CPU's,
+    and another C library (or FMA where this CPU has it or not), cannot be chosen by a setting.
+
+    :param wanted: kernels as :func:`cpu_kernels` returns them (a record's ``machine.kernels``); ``None`` or a
+        missing key: no wish
+    :return: (the variables to set; empty where this machine already chooses those kernels, the names of the
+        kernels, e.g. ``["libm"]``, that no setting here gives)
+    """
+    here = cpu_kernels()
+    settings: dict[str, str] = {}
+    unreachable: list[str] = []
+    for name, setting in (("numpy_simd", _numpy_setting), ("blas", _blas_setting), ("torch_cpu", _torch_setting)):
+        value = wanted.get(name)
+        if value is None or value == here.get(name):
+            continue
+        found = setting(value)
+        if found is None:
+            unreachable.append(name)
+        else:
+            settings.update(found)
+    if wanted.get("libm") is not None and wanted.get("libm") != here.get("libm"):
+        unreachable.append("libm")
+    return settings, unreachable
+
+
+def _numpy_setting(target: str) -> dict[str, str] | None:
+    """Turn off numpy's dispatch targets wider than ``target`` (its baseline, or a target this CPU runs)."""
+    try:
+        from numpy._core import _multiarray_umath as umath  # numpy >= 2
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core import _multiarray_umath as umath
+    dispatch = list(getattr(umath, "__cpu_dispatch__", []))
+    features = getattr(umath, "__cpu_features__", {})
+    supported = [name for name in dispatch if features.get(name)]
+    if target in supported:
+        wider = supported[supported.index(target) + 1 :]
+    elif target in list(getattr(umath, "__cpu_baseline__", [])):
+        wider = supported
+    else:
+        return None
+    return {"NPY_DISABLE_CPU_FEATURES": " ".join(wider)} if wider else {}
+
+
+def _blas_setting(blas: str) -> dict[str, str] | None:
+    """``openblas Haswell`` -> ``OPENBLAS_CORETYPE=Haswell`` (numpy's OpenBLAS has every core built in); an
+    AVX-512 core only where this CPU has AVX-512."""
+    library, _, core = blas.partition(" ")
+    if library != "openblas" or not core or "," in core:
+        return None
+    if core.upper() in _OPENBLAS_AVX512_CORES and "avx512f" not in (_cpuinfo("flags") or "").split():
+        return None
+    return {"OPENBLAS_CORETYPE": core}
+
+
+def _torch_setting(capability: str) -> dict[str, str] | None:
+    """``AVX2`` -> ``ATEN_CPU_CAPABILITY=avx2``, where this CPU runs that width."""
+    here = _torch_cpu()
+    if capability not in _TORCH_ORDER or here not in _TORCH_ORDER:
+        return None
+    if _TORCH_ORDER.index(capability) > _TORCH_ORDER.index(here):
+        return None
+    return {"ATEN_CPU_CAPABILITY": capability.lower()}

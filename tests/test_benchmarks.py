@@ -316,8 +316,13 @@ def test_a_task_whose_data_changed_under_its_id_is_skipped_with_the_fix(bench, f
     assert _bench_datasets._other_cpu_note([{"dataset_fingerprint": "x"}, {"machine": None}]) == ""
     here = record["machine"]
     other_numpy = {**here, "kernels": {**here["kernels"], "numpy_simd": "X86_V2"}}
-    assert f"{here['cpu_model']} with other numpy_simd kernels" in _bench_datasets._other_cpu_note(
-        [{"machine": other_numpy}]
+    note = _bench_datasets._other_cpu_note([{"machine": other_numpy}])
+    assert f"{here['cpu_model']} with other numpy_simd kernels" in note
+    # numpy's baseline runs on every CPU: the note says how to choose it here (what the settings do: test_machine.py)
+    assert "remake the datasets (--force) with `NPY_DISABLE_CPU_FEATURES=" in note
+    out_of_reach = {**here, "kernels": {**here["kernels"], "libm": "another libc 0.1"}}
+    assert "Their libm kernels cannot be chosen on this machine" in _bench_datasets._other_cpu_note(
+        [{"machine": out_of_reach}]
     )
     assert _bench_datasets._other_cpu_note([{"machine": here}]) == ""
     # The same record with the fingerprints of the data as it is: the task runs.
