@@ -4,8 +4,8 @@ Results are bitwise repeatable on one machine, not across CPUs: numpy's ufuncs (
 ``@``, torch's kernels and glibc's math functions (FMA or not) pick their code at run time by the CPU, and other
 code can round some results differently in the last bit. A rollout or a training run can amplify such a bit into
 other numbers: the same exported actors and seeds remade Ant's datasets exactly on an AMD EPYC (AVX2) but not
-Walker2d's, both first made on an Intel Xeon whose kernels were not recorded (docs/datasets.md, "Remaking on another
-machine"). Datasets made by ``sb3-adr datasets make`` and the records of ``benchmarks/run_all.py`` say where they
+Walker2d's, both first made on an Intel Xeon whose kernels were not recorded; an AMD EPYC with AVX-512 remade
+Walker2d's with OpenBLAS's AVX-512 kernels chosen (docs/datasets.md, "Remaking on another machine"). Datasets made by ``sb3-adr datasets make`` and the records of ``benchmarks/run_all.py`` say where they
 were made, so that such a difference can be explained, and :func:`kernel_settings` gives the environment variables
 with which a wider CPU chooses a narrower one's kernels, so that it can remake that CPU's numbers.
 """
