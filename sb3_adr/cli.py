@@ -442,7 +442,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return status
     except BrokenPipeError:  # the reader (`grep -q`, `head`) stopped reading: not an error of the command
         # Python's own recipe (docs of `signal`, "Note on SIGPIPE"): point stdout at devnull so that the flush
-        # at exit does not raise a second time, and exit 1 as a shell command cut off by its reader does.
+        # at exit does not raise a second time, and exit 1, as Python does on EPIPE.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 1
     except DatasetNotFoundError as error:  # what this machine offers instead, not the data layer's generic hint

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 
+from sb3_adr import machine
 from tests.conftest import offline_minari
 
 BENCH_DIR = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -315,10 +316,11 @@ def test_a_task_whose_data_changed_under_its_id_is_skipped_with_the_fix(bench, f
     # Where the record does not say (older records), no CPU is blamed; the same CPU with other kernels is named.
     assert _bench_datasets._other_cpu_note([{"dataset_fingerprint": "x"}, {"machine": None}]) == ""
     here = record["machine"]
-    other_numpy = {**here, "kernels": {**here["kernels"], "numpy_simd": "X86_V2"}}
+    baseline = machine._capabilities()["numpy_baseline"][-1]  # numpy's baseline runs on every CPU numpy runs on
+    other_numpy = {**here, "kernels": {**here["kernels"], "numpy_simd": baseline}}
     note = _bench_datasets._other_cpu_note([{"machine": other_numpy}])
     assert f"{here['cpu_model']} with other numpy_simd kernels" in note
-    # numpy's baseline runs on every CPU: the note says how to choose it here (what the settings do: test_machine.py)
+    # the note says how to choose it here (what the settings do: test_machine.py)
     assert "remake the datasets (--force) with `NPY_DISABLE_CPU_FEATURES=" in note
     out_of_reach = {**here, "kernels": {**here["kernels"], "libm": "another libc 0.1"}}
     assert "Their libm kernels cannot be chosen on this machine" in _bench_datasets._other_cpu_note(

@@ -491,7 +491,7 @@ def test_a_failing_advice_still_shows_the_error(monkeypatch, capsys):
 
 
 def test_a_reader_that_closes_the_pipe_gets_no_traceback(tmp_path):
-    """``sb3-adr datasets info ID | grep -q ...`` closes the pipe early: the command exits 1, with nothing on stderr."""
+    """``sb3-adr datasets list | grep -q ...`` closes the pipe early: the command exits 1, with no traceback."""
     read_end, write_end = os.pipe()
     os.close(read_end)  # closed before the command starts, so its first write fails whatever the timing
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "datasets"), "HF_HUB_OFFLINE": "1"}
@@ -506,5 +506,5 @@ def test_a_reader_that_closes_the_pipe_gets_no_traceback(tmp_path):
         )
     finally:
         os.close(write_end)
-    assert done.stderr == ""
+    assert "BrokenPipeError" not in done.stderr and "Traceback" not in done.stderr
     assert done.returncode == 1

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from sb3_adr import machine
@@ -84,10 +85,42 @@ def test_the_settings_make_a_new_process_choose_narrower_kernels():
     assert {name: reported[name] for name in wanted} == wanted
 
 
+def _settings_asked_by_a_process_with(pins, wanted):
+    code = f"import json; from sb3_adr.machine import kernel_settings; print(json.dumps(kernel_settings({wanted!r})))"
+    env = {**os.environ, **pins}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    settings, unreachable = json.loads(done.stdout)
+    assert unreachable == []
+    return settings
+
+
+def test_a_process_started_with_pins_still_gets_the_whole_settings():
+    """What the CPU runs is judged without the pins of the process that asks: its settings undo them (the widest
+    kernels), and name every numpy target above the one wanted (numpy turns off only the targets it is told)."""
+    capable = machine._capabilities()
+    supported = capable["numpy_targets"]
+    if not supported:
+        pytest.skip("numpy dispatches to nothing above its baseline on this CPU: nothing to pin")
+    pinned = {"NPY_DISABLE_CPU_FEATURES": " ".join(supported), "ATEN_CPU_CAPABILITY": "default"}
+    widest = {"numpy_simd": supported[-1], "torch_cpu": capable["torch_cpu"]}
+    settings = _settings_asked_by_a_process_with(pinned, widest)
+    reported = _kernels_in_a_new_process({**pinned, **settings})
+    assert {name: reported[name] for name in widest} == widest
+    only_the_widest_off = {"NPY_DISABLE_CPU_FEATURES": supported[-1]}
+    narrowest = {"numpy_simd": supported[0]}
+    settings = _settings_asked_by_a_process_with(only_the_widest_off, narrowest)
+    assert _kernels_in_a_new_process({**only_the_widest_off, **settings})["numpy_simd"] == supported[0]
+
+
 def test_kernels_wider_than_this_cpu_and_another_c_library_are_said_to_be_out_of_reach(monkeypatch):
-    monkeypatch.setattr(machine, "_torch_cpu", lambda: "AVX2")
+    capable = {"numpy_targets": ["X86_V3"], "numpy_baseline": ["X86_V2"], "torch_cpu": "AVX2"}
+    monkeypatch.setattr(machine, "_unpinned_capabilities", lambda: capable)
     monkeypatch.setattr(machine, "cpu_kernels", lambda: {"numpy_simd": "X86_V3", "torch_cpu": "AVX2", "libm": "a"})
-    wanted = {"numpy_simd": "NO_SUCH_TARGET", "blas": "mkl", "torch_cpu": "AVX512", "libm": "glibc 1.0, no FMA"}
+    wanted = {"numpy_simd": "X86_V4", "blas": "mkl", "torch_cpu": "AVX512", "libm": "glibc 1.0, no FMA"}
     assert machine.kernel_settings(wanted) == ({}, ["numpy_simd", "blas", "torch_cpu", "libm"])
-    monkeypatch.setattr(machine, "_cpuinfo", lambda field: "fpu avx2")  # no avx512f
+    # OpenBLAS runs a forced core whatever the CPU: a core whose instructions this CPU lacks, or one it does not
+    # know, is out of reach
+    monkeypatch.setattr(machine, "_cpuinfo", lambda field: "fpu sse3 ssse3 sse4_1 sse4_2 avx avx2 fma")
     assert machine.kernel_settings({"blas": "openblas SkylakeX"}) == ({}, ["blas"])
+    assert machine.kernel_settings({"blas": "openblas SomeFutureCore"}) == ({}, ["blas"])
+    assert machine.kernel_settings({"blas": "openblas Zen"}) == ({"OPENBLAS_CORETYPE": "Zen"}, [])
