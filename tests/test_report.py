@@ -478,3 +478,30 @@ def test_runs_on_another_d_star_size_get_rows_of_their_own():
     tasks = _tasks(kept)
     assert list(tasks) == ["t1", "t1__d1"] and [r["final_score"] for r in tasks["t1__d1"]["bc_all"]] == [9.0, 9.0]
     assert rec.label_tasks(five) == five  # records of the default size keep their task
+
+
+def test_the_ood_heatmap_draws_every_task_and_its_titles_clear_the_row_above(tmp_path):
+    """Two tasks of three algorithms: a row each, and a row's two-line titles do not sit on the x labels of the row
+    above (they did before the figure used constrained layout)."""
+    rng = np.random.default_rng(0)
+    records = []
+    for task, dims in (("hopper-medium", 3), ("walker2d-medium", 6)):
+        expert = rng.uniform(-1, 1, (20, dims))
+        for algorithm in ("adr_upper_bound", "bc_demos", "iql_oracle"):
+            name = f"actions/{task}__{algorithm}.npz"
+            (tmp_path / "actions").mkdir(exist_ok=True)
+            policy = np.clip(expert + rng.normal(0, 0.3, expert.shape), -1, 1)
+            np.savez(tmp_path / name, tail_expert_actions=expert, tail_policy_actions=policy)
+            records.append(_record(task, algorithm, 0, 50.0, actions_file=name))
+    fig = figures.ood_heatmap_figure(CONFIG, tmp_path, _tasks(records))
+    axes = np.array(fig.axes[: 2 * 4]).reshape(2, 4)  # the colour bars come after the panels
+    assert [ax.get_title().splitlines()[0] for ax in axes[:, 0]] == ["hopper-medium", "walker2d-medium"]
+    assert [len(ax.get_images()[0].get_array()) for ax in axes[:, 1]] == [3, 6]  # action dimensions as rows
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    for upper, lower in zip(axes[0], axes[1]):
+        label = upper.xaxis.label.get_window_extent(renderer)
+        title = lower.title.get_window_extent(renderer)
+        assert title.y1 < label.y0  # display coordinates grow upwards
+    assert figures.ood_heatmap_figure(CONFIG, tmp_path / "none", _tasks(records)) is None
+    figures._plt().close(fig)

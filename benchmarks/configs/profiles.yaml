@@ -152,8 +152,9 @@ profiles:
       ADR (Eq. 11), BC on D* and the IQL oracle on the last 20 states of D*'s best episode against the expert's,
       as heatmaps (every run saves them; the report draws them), on hopper-medium and walker2d-medium, seed 0, at
       the standard budget. CQL is left out: 72 min per run here (cql_oracle, algorithms.yaml). The IQL oracle
-      needs `make oracle-venv`. hopper-medium ran on 2026-12-24 (docs/reproduction.md, The OOD comparison);
-      walker2d-medium waits for its local data.
+      needs `make oracle-venv`. hopper-medium ran on 2026-12-24, walker2d-medium on 2026-12-25 on the standard
+      profile's walker2d -v1 data, remade with OPENBLAS_CORETYPE=SkylakeX (docs/reproduction.md, The OOD
+      comparison; docs/datasets.md, Remaking on another machine).
     source: local
     tasks: [hopper-medium, walker2d-medium]
     algorithms: [adr_upper_bound, bc_demos, iql_oracle]

@@ -149,10 +149,21 @@ def _tail_actions(out_dir: Path, records: Records) -> tuple[np.ndarray, np.ndarr
 
 
 def plot_ood_heatmap(config: Config, out_dir: Path, tasks: dict[str, dict[str, Records]], path: Path) -> bool:
+    """The paper's OOD comparison (:func:`ood_heatmap_figure`) written to ``path``. False (nothing drawn) where no
+    run saved those actions."""
+    fig = ood_heatmap_figure(config, out_dir, tasks)
+    if fig is None:
+        return False
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    _plt().close(fig)
+    return True
+
+
+def ood_heatmap_figure(config: Config, out_dir: Path, tasks: dict[str, dict[str, Records]]) -> Any:
     """The paper's OOD comparison: per task (a row) the expert's actions on the last states of D*'s best episode,
     then ``|pi(s) - a*|`` of each algorithm there (its lowest seed whose actions file holds them), one colour scale
-    per row (the expert's: -1 to 1, the Gym-MuJoCo and Adroit action bounds). False (nothing drawn) where no run
-    saved those actions."""
+    per row (the expert's: -1 to 1, the Gym-MuJoCo and Adroit action bounds). ``None`` where no run saved those
+    actions."""
     rows = []
     for task, algorithms in tasks.items():
         found = {
@@ -163,10 +174,13 @@ def plot_ood_heatmap(config: Config, out_dir: Path, tasks: dict[str, dict[str, R
         if found:
             rows.append((task, found))
     if not rows:
-        return False
+        return None
     plt = _plt()
     columns = 1 + max(len(found) for _, found in rows)
-    fig, axes = plt.subplots(len(rows), columns, figsize=(2.6 * columns, 2.4 * len(rows)), squeeze=False)
+    # constrained layout: a row's two-line titles would otherwise sit on the x labels of the row above
+    fig, axes = plt.subplots(
+        len(rows), columns, figsize=(2.6 * columns, 2.8 * len(rows)), squeeze=False, layout="constrained"
+    )
     for ax_row, (task, found) in zip(axes, rows):
         expert = next(iter(found.values()))[0]
         ax_row[0].imshow(expert.T, aspect="auto", cmap="coolwarm", vmin=-1, vmax=1)
@@ -178,12 +192,12 @@ def plot_ood_heatmap(config: Config, out_dir: Path, tasks: dict[str, dict[str, R
             image = ax.imshow(error.T, aspect="auto", cmap="magma", vmin=0, vmax=top)
             ax.set_title(f"|pi - a*|\n{display_name(name, config)[:28]}", fontsize=8)
             ax.set(xlabel="last states")
+        for ax in ax_row[: 1 + len(errors)]:
+            ax.yaxis.set_major_locator(plt.MaxNLocator(integer=True))  # action dimensions, not a continuous axis
         fig.colorbar(image, ax=list(ax_row[1:]), fraction=0.02)
         for ax in ax_row[1 + len(errors) :]:
             ax.axis("off")
-    fig.savefig(path, dpi=100, bbox_inches="tight")
-    plt.close(fig)
-    return True
+    return fig
 
 
 def adr_actions_files_missing(config: Config, out_dir: Path, tasks: dict[str, dict[str, Records]]) -> bool:
