@@ -9,7 +9,6 @@ two maps run on all three.
 
 from __future__ import annotations
 
-import itertools
 import multiprocessing
 import os
 import sys
@@ -111,23 +110,34 @@ def shutdown(executor: Executor, interrupted: bool = False) -> None:
 
 
 def map_jobs(executor: Executor, fn: Callable, jobs: Iterable, done: Callable[[Any, Any, str | None], None]) -> None:
-    """``fn`` over ``jobs`` on ``executor``; ``done(job, result, error message or None)`` as each one ends."""
-    futures: dict[Future, Any] = {}
+    """``fn`` over ``jobs`` on ``executor``; ``done(job, result, error message or None)`` as each one ends.
+
+    A job that is finished when ``submit`` returns (always with the inline executor of ``--jobs 1``, which runs it
+    there) is reported before the next one is submitted, so that its record is written before the next run starts,
+    not at the end of the pass, where a run cut off would take every finished record with it."""
+    pending: dict[Future, Any] = {}
     jobs = list(jobs)
     for index, job in enumerate(jobs):
         try:
-            futures[executor.submit(fn, job)] = job
+            future = executor.submit(fn, job)
         except BrokenProcessPool:  # no job can start any more: the others are failed, and said so
             for left in jobs[index:]:
                 done(left, None, BROKEN_POOL)
             break
-    finished = [future for future in futures if future.done()]  # (inline: all of them) in plan order
-    for future in itertools.chain(finished, as_completed([future for future in futures if future not in finished])):
-        error = future.exception()
-        if error is None:
-            done(futures[future], future.result(), None)
+        if future.done():
+            _report(future, job, done)
         else:
-            done(futures[future], None, BROKEN_POOL if isinstance(error, BrokenProcessPool) else _message(error))
+            pending[future] = job
+    for future in as_completed(pending):
+        _report(future, pending[future], done)
+
+
+def _report(future: Future, job: Any, done: Callable[[Any, Any, str | None], None]) -> None:
+    error = future.exception()
+    if error is None:
+        done(job, future.result(), None)
+    else:
+        done(job, None, BROKEN_POOL if isinstance(error, BrokenProcessPool) else _message(error))
 
 
 def _message(error: BaseException) -> str:

@@ -605,6 +605,23 @@ def test_a_broken_pool_fails_what_it_cannot_start_instead_of_ending_with_a_trace
     assert outcome.failures and all("process pool broke" in m for m in outcome.failures.values())
 
 
+def test_with_one_job_each_record_is_reported_before_the_next_job_runs():
+    """--jobs 1 runs each job inside ``submit``: its record must be written then, not once the whole pass is done
+    (a session cut off mid-pass would lose every finished record)."""
+    events = []
+
+    def job(name):
+        events.append(f"run {name}")
+        if name == "b":
+            raise ValueError("no data")
+        return name
+
+    _bench_exec.map_jobs(
+        _bench_exec.InlineExecutor(), job, ["a", "b", "c"], lambda j, result, error: events.append(f"done {j} {error}")
+    )
+    assert events == ["run a", "done a None", "run b", "done b ValueError: no data", "run c", "done c None"]
+
+
 def test_a_failed_seed_group_is_run_seed_by_seed(bench, tmp_path):
     plan = _scheduling_plan(bench, tmp_path)
     bad_run = next(run.key for run in plan.runs if run.seed == 2 and run.algorithm.name == "adr_weighted")
