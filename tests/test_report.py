@@ -91,6 +91,30 @@ def test_an_algorithm_run_on_few_tasks_is_left_out_of_the_aggregates_and_named(t
     assert stats.aggregate_algorithms(_tasks(partial)) == (["adr_upper_bound", "bc_all"], [])
 
 
+def test_tasks_of_two_domains_are_aggregated_apart(tmp_path):
+    """Door's scores beside Gym-MuJoCo's: one aggregate set per domain (the paper's tables keep them apart), each
+    over its own tasks; a report of one domain keeps its single heading and figure name."""
+    records = [
+        _record(task, a, s, 10.0 + s, domain=domain)
+        for task, domain in (("door-human", "adroit"), ("hopper-medium", "gym_mujoco"), ("ant-medium", "gym_mujoco"))
+        for a in ("adr_upper_bound", "bc_all")
+        for s in (0, 1)
+    ]
+    options = type("O", (), {"reps": 50})()
+    text = "\n".join(markdown._aggregate_section(CONFIG, _tasks(records), tmp_path, "x", options))
+    gym, adroit = (
+        text.index("### Aggregates over the Gym-MuJoCo tasks"),
+        text.index("### Aggregates over the Adroit tasks"),
+    )
+    assert gym < adroit  # the paper's order, whatever the order of the records
+    assert "**2 task(s) x seeds 0, 1** (hopper-medium, ant-medium)" in text
+    assert "**1 task(s) x seeds 0, 1** (door-human)" in text
+    assert (tmp_path / "aggregate_x__gym_mujoco.png").exists() and (tmp_path / "aggregate_x__adroit.png").exists()
+    one_domain = [r for r in records if r["domain"] == "gym_mujoco"]
+    text = "\n".join(markdown._aggregate_section(CONFIG, _tasks(one_domain), tmp_path, "y", options))
+    assert "### Aggregates over tasks" in text and (tmp_path / "aggregate_y.png").exists()
+
+
 def test_no_aggregate_block_without_a_seed_every_algorithm_shares():
     records = [_record("t1", "adr_upper_bound", 1, 1.0), _record("t1", "bc_all", 2, 2.0)]
     assert stats.aggregate_slices(_tasks(records)) == []

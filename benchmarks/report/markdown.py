@@ -306,16 +306,38 @@ def _progress(config: Config, profile: str, source: str, tasks: dict[str, dict[s
     return [*lines, ""]
 
 
+DOMAIN_NAMES = {"gym_mujoco": "Gym-MuJoCo", "adroit": "Adroit", "kitchen": "Kitchen"}
+
+
 def _aggregate_section(config: Config, tasks: dict, img_dir: Path, stem: str, options: argparse.Namespace) -> list[str]:
-    """The aggregate tables and figure of each block of :func:`aggregate_slices` (oracles left out)."""
+    """The aggregate tables and figures (oracles left out), one set per domain of the tasks: the paper keeps its
+    Gym-MuJoCo and Adroit / Kitchen tables apart, and scores normalised by different experts do not pool."""
     imitation = without_oracles(config, tasks)
+    by_domain: dict[str, dict] = {}
+    for task, algorithms in imitation.items():
+        domain = next((r.get("domain") for runs in algorithms.values() for r in runs), None) or "unknown"
+        by_domain.setdefault(domain, {})[task] = algorithms
+    if len(by_domain) <= 1:
+        return _domain_aggregates(config, imitation, img_dir, stem, options, "### Aggregates over tasks")
+    lines: list[str] = []
+    order = list(DOMAIN_NAMES)  # the paper's order; a domain it does not have comes after, by name
+    for domain in sorted(by_domain, key=lambda d: (order.index(d) if d in order else len(order), d)):
+        heading = f"### Aggregates over the {DOMAIN_NAMES.get(domain, domain)} tasks"
+        lines += _domain_aggregates(config, by_domain[domain], img_dir, f"{stem}__{domain}", options, heading)
+    return lines
+
+
+def _domain_aggregates(
+    config: Config, imitation: dict, img_dir: Path, stem: str, options: argparse.Namespace, heading: str
+) -> list[str]:
+    """The aggregate tables and figure of each block of :func:`aggregate_slices` over ``imitation``'s tasks."""
     kept, dropped = aggregate_algorithms(imitation)
     imitation = {t: {a: runs for a, runs in algorithms.items() if a in kept} for t, algorithms in imitation.items()}
     slices = aggregate_slices(imitation)
     if not slices:
         return []
     lines = [
-        "### Aggregates over tasks",
+        heading,
         "",
         f"Final scores; 95% CIs from {options.reps} stratified-bootstrap resamples ({INTERVAL_METHOD}), which resample "
         "the runs within each task: with one run per task there is no interval (`n/a`). Every algorithm is "
