@@ -1130,18 +1130,22 @@ REPO = BENCH_DIR.parent
 
 @pytest.mark.parametrize("profile", ["standard", "quick"])
 def test_the_committed_records_have_the_keys_and_settings_hashes_the_planner_computes(profile):
-    """A changed hash or key would make every finished run look unfinished (or edited): run_all --dry-run on the
-    committed records must find them all finished."""
+    """A changed hash or key would make every finished run look unfinished (or edited): each committed record on
+    its task's current data must carry a key the planner plans and its settings hash. A task still running (its
+    runs resume) may have fewer records than runs; the Gym-MuJoCo tasks of `standard` are complete (384)."""
     config = _bench_config.load_config()
     records = _bench_io.read_records(REPO / "results" / profile / "runs.jsonl")
     plan, _, _ = _bench_plan.select_plan(config, profile)
     planned = {run.key: run for run in plan.runs}
-    current = [
-        r for r in records if r["key"] in planned and _bench_plan.recorded_on_current_data(r, planned[r["key"]].task)
+    tasks = {run.task.name: run.task for run in plan.runs}
+    on_current_data = [
+        r for r in records if r["task"] in tasks and _bench_plan.recorded_on_current_data(r, tasks[r["task"]])
     ]
-    recorded_tasks = {planned[r["key"]].task.name for r in current}  # a task added to the profile has no runs yet
-    expected = {key for key, run in planned.items() if run.task.name in recorded_tasks}
-    assert {r["key"] for r in current} == expected  # every planned run of those tasks is finished (standard: 384)
+    assert {r["key"] for r in on_current_data} <= set(planned)  # no record under a key the planner no longer makes
+    current = [r for r in on_current_data if r["key"] in planned]
+    if profile == "standard":
+        gym_mujoco = {key for key, run in planned.items() if run.task.domain == "gym_mujoco"}
+        assert gym_mujoco <= {r["key"] for r in current} and len(gym_mujoco) == 384
     assert all(r["settings_hash"] == planned[r["key"]].settings_hash for r in current)
     assert all(r["budget"] == planned[r["key"]].profile.budget() for r in current)
 
