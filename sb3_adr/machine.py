@@ -43,15 +43,17 @@ def _numpy_umath():
     return umath
 
 
+def _numpy_targets() -> tuple[list[str], list[str]]:
+    """numpy's dispatch targets this process may run (narrowest first) and its build's baseline targets."""
+    umath = _numpy_umath()
+    features = getattr(umath, "__cpu_features__", {})
+    supported = [name for name in getattr(umath, "__cpu_dispatch__", []) if features.get(name)]
+    return supported, list(getattr(umath, "__cpu_baseline__", []))
+
+
 def _numpy_simd() -> str | None:
     """The widest SIMD target numpy dispatches to here (e.g. ``X86_V3`` = AVX2, ``X86_V4``, ``AVX512_ICL``)."""
-    umath = _numpy_umath()
-    dispatch = getattr(umath, "__cpu_dispatch__", None)
-    features = getattr(umath, "__cpu_features__", None)
-    if dispatch is None or features is None:  # pragma: no cover - numpy built without dispatch
-        return None
-    supported = [name for name in dispatch if features.get(name)]
-    baseline = list(getattr(umath, "__cpu_baseline__", []))
+    supported, baseline = _numpy_targets()
     return (supported or baseline or [None])[-1]
 
 
@@ -112,7 +114,10 @@ def describe_machine() -> str:
     return f"{cpu_model() or 'an unknown CPU'}" + (f" ({paths})" if paths else "")
 
 
-_PIN_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "ATEN_CPU_CAPABILITY")
+# The variables that pin numpy's and torch's SIMD dispatch (what ``_capabilities`` reads), and OpenBLAS's core,
+# which is judged from the CPU's flags instead.
+_SIMD_PIN_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY")
+_PIN_VARIABLES = (*_SIMD_PIN_VARIABLES, "OPENBLAS_CORETYPE")
 _TORCH_ORDER = ("DEFAULT", "AVX2", "AVX512")  # torch's x86 capabilities, narrowest first
 # OpenBLAS's x86-64 cores (as threadpoolctl names them) and the /proc/cpuinfo flags each needs: OPENBLAS_CORETYPE is
 # not checked against the CPU (a core it cannot run crashes the process), and an unknown name is ignored.
@@ -173,7 +178,7 @@ def kernel_settings(wanted: dict[str, str | None]) -> tuple[dict[str, str], list
 def _unpinned_capabilities() -> dict:
     """numpy's dispatch targets and torch's capability on this CPU with none of the pinning variables set:
     in this process where it was started without them, else in a new one."""
-    if not any(os.environ.get(name) for name in ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY")):
+    if not any(os.environ.get(name) for name in _SIMD_PIN_VARIABLES):
         return _capabilities()
     code = "import json; from sb3_adr.machine import _capabilities; print(json.dumps(_capabilities()))"
     env = {name: value for name, value in os.environ.items() if name not in _PIN_VARIABLES}
@@ -183,13 +188,8 @@ def _unpinned_capabilities() -> dict:
 
 def _capabilities() -> dict:
     """What numpy and torch can choose in this process (``_unpinned_capabilities`` runs it where none is pinned)."""
-    umath = _numpy_umath()
-    features = getattr(umath, "__cpu_features__", {})
-    return {
-        "numpy_targets": [name for name in getattr(umath, "__cpu_dispatch__", []) if features.get(name)],
-        "numpy_baseline": list(getattr(umath, "__cpu_baseline__", [])),
-        "torch_cpu": _torch_cpu(),
-    }
+    supported, baseline = _numpy_targets()
+    return {"numpy_targets": supported, "numpy_baseline": baseline, "torch_cpu": _torch_cpu()}
 
 
 def _numpy_setting(target: str, supported: list[str], baseline: list[str]) -> dict[str, str] | None:
