@@ -114,8 +114,8 @@ def describe_machine() -> str:
     return f"{cpu_model() or 'an unknown CPU'}" + (f" ({paths})" if paths else "")
 
 
-# The variables that pin numpy's and torch's SIMD dispatch (what ``_capabilities`` reads), and OpenBLAS's core,
-# which is judged from the CPU's flags instead.
+# The variables that pin numpy's and torch's SIMD dispatch (read as they load; ``_capabilities`` reports what they
+# chose), and OpenBLAS's core, which is judged from the CPU's flags instead.
 _SIMD_PIN_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY")
 _PIN_VARIABLES = (*_SIMD_PIN_VARIABLES, "OPENBLAS_CORETYPE")
 _TORCH_ORDER = ("DEFAULT", "AVX2", "AVX512")  # torch's x86 capabilities, narrowest first
