@@ -62,8 +62,8 @@ profiles:
       profile was meant to fit on 2 cores: a task fits them (1-2.5 h for its 32 runs), the 12 tasks do not; the
       budget was kept so that the runs already recorded stay comparable. door-human and door-cloned (LfD(1), D*
       = the best episode of D^ itself, as the paper; local data made by `sb3-adr datasets adroit` from the DAPG
-      release) were added on 2026-12-18; door-human ran on 2026-12-25, door-cloned waits for its data (`sb3-adr
-      datasets adroit --from ../shared/adroit_dapg --tasks door --only cloned`); the IQL oracle runs on them (its
+      release) were added on 2026-12-18 and ran on 2026-12-25 (door-cloned's data: `sb3-adr datasets adroit --from
+      ../shared/adroit_dapg --tasks door --only cloned`, 8.4 min); the IQL oracle runs on them (its
       environment has no gymnasium-robotics: it exports its policy at every evaluation point and the project's
       process evaluates it). The paper's other Adroit rows (hammer, pen and relocate, human and cloned) and its
       Kitchen rows are not in this profile: their data come only through Minari's download (the DAPG release
